@@ -1,0 +1,324 @@
+//! The one place that opens iceoryx2 nodes, services and ports.
+//!
+//! Every service is opened with the same quality of service by every side (whoever starts
+//! first creates it): safe overflow on, so a publisher never blocks on a slow or dead reader
+//! and a reader always finds the newest sample; small buffers, because every reader wants
+//! the latest value and detects gaps with `seq`.
+//!
+//! Signals: iceoryx2's own handler is disabled on every node; the binaries own SIGINT and
+//! SIGTERM through `ctrlc` (iceoryx2 would otherwise take them over silently).
+
+use core::marker::PhantomData;
+use core::time::Duration;
+
+use iceoryx2::node::NodeState;
+use iceoryx2::port::listener::Listener as IoxListener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeCreateError, PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
+
+use crate::names::{BusConfig, NameError, Topic};
+use crate::PROTOCOL_VERSION;
+
+/// Anything that can go wrong while opening or using the bus. Messages say what to do.
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    /// The prefix or root is unusable.
+    #[error(transparent)]
+    Name(#[from] NameError),
+    /// The iceoryx2 node could not be created.
+    #[error("cannot create the iceoryx2 node {node:?}: {reason}")]
+    Node {
+        /// Node name.
+        node: String,
+        /// What went wrong and what to do.
+        reason: String,
+    },
+    /// A service could not be opened or created.
+    #[error("cannot open service {service:?}: {reason}")]
+    Service {
+        /// Full service name.
+        service: String,
+        /// What went wrong and what to do.
+        reason: String,
+    },
+    /// A port (publisher, subscriber, notifier, listener) could not be created.
+    #[error("cannot create a {port} on {service:?}: {detail}")]
+    Port {
+        /// Kind of port.
+        port: &'static str,
+        /// Full service name.
+        service: String,
+        /// iceoryx2's error.
+        detail: String,
+    },
+    /// Sending failed (shared memory exhausted or a broken connection).
+    #[error("sending on {0} failed")]
+    Send(&'static str),
+    /// Receiving failed (a broken connection).
+    #[error("receiving on {0} failed")]
+    Receive(&'static str),
+    /// Waiting for an event failed for a reason other than a signal.
+    #[error("waiting for {0} failed")]
+    Wait(&'static str),
+}
+
+/// A process's connection to one robot's services.
+#[derive(Debug)]
+pub struct Bus {
+    node: Node<ipc::Service>,
+    cfg: BusConfig,
+    iox: iceoryx2::config::Config,
+}
+
+impl Bus {
+    /// Creates this process's iceoryx2 node for the robot of `cfg`. `node_name` shows in
+    /// iceoryx2's tools (`iox2 node list`). Dead nodes that an earlier crash left behind are
+    /// cleaned up here (iceoryx2 does it on node creation), so a restart never fails on
+    /// leftovers.
+    pub fn open(node_name: &str, cfg: &BusConfig) -> Result<Bus, BusError> {
+        // iceoryx2 prints warnings (for example about a missing config file, irrelevant here
+        // since the config is built in code) straight to stderr; keep only errors.
+        set_log_level(LogLevel::Error);
+        let iox = cfg.iceoryx_config()?;
+        let name: NodeName = node_name.try_into().map_err(|_| BusError::Node {
+            node: node_name.to_string(),
+            reason: "invalid node name: use at most 128 ASCII characters".to_string(),
+        })?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .config(&iox)
+            .create::<ipc::Service>()
+            .map_err(|e| BusError::Node {
+                node: node_name.to_string(),
+                reason: match format!("{e:?}").as_str() {
+                    "InsufficientPermissions" => format!(
+                        "no permission on {}: another user owns this robot's iceoryx2 files; run every tdyn process of one robot under the same account (see deploy/README.md)",
+                        cfg.root
+                    ),
+                    other => format!("{other}; check that {} is writable and /dev/shm is mounted", cfg.root),
+                },
+            })?;
+        Ok(Bus { node, cfg: cfg.clone(), iox })
+    }
+
+    /// The configuration this bus was opened with.
+    pub fn config(&self) -> &BusConfig {
+        &self.cfg
+    }
+
+    /// Removes the resources of dead processes of this robot (a peer killed with `kill -9`).
+    /// Takes milliseconds: call it outside the real-time loop. Returns how many were removed.
+    pub fn cleanup_dead_nodes(&self) -> u64 {
+        self.node.try_cleanup_dead_nodes().cleanups
+    }
+
+    /// Number of live processes (nodes) on this robot's bus, this one included.
+    pub fn live_nodes(&self) -> usize {
+        let mut n = 0;
+        let _ = Node::<ipc::Service>::list(&self.iox, |state| {
+            if let NodeState::Alive(_) = state {
+                n += 1;
+            }
+            CallbackProgression::Continue
+        });
+        n
+    }
+
+    fn pubsub<T: Topic>(
+        &self,
+    ) -> Result<PortFactoryPubSub<T>, BusError> {
+        let service = self.cfg.service_name::<T>();
+        let name: ServiceName = service.as_str().try_into().map_err(|_| BusError::Service {
+            service: service.clone(),
+            reason: "invalid service name".to_string(),
+        })?;
+        self.node
+            .service_builder(&name)
+            .publish_subscribe::<T>()
+            .enable_safe_overflow(true)
+            .subscriber_max_buffer_size(T::BUFFER)
+            .history_size(0)
+            .max_publishers(2)
+            .max_subscribers(8)
+            .max_nodes(16)
+            .open_or_create()
+            .map_err(|e| BusError::Service { reason: explain_pubsub(&e), service })
+    }
+
+    fn event<T: Topic>(&self) -> Result<PortFactoryEvent, BusError> {
+        let service = self.cfg.service_name::<T>();
+        let name: ServiceName = service.as_str().try_into().map_err(|_| BusError::Service {
+            service: service.clone(),
+            reason: "invalid service name".to_string(),
+        })?;
+        self.node
+            .service_builder(&name)
+            .event()
+            .max_notifiers(4)
+            .max_listeners(8)
+            .max_nodes(16)
+            .open_or_create()
+            .map_err(|e| BusError::Service { service, reason: format!("event service: {e:?}") })
+    }
+
+    /// A publisher of topic `T`; it also raises the topic's event when `T::NOTIFY`.
+    pub fn publisher<T: Topic>(&self) -> Result<Pub<T>, BusError> {
+        let service = self.cfg.service_name::<T>();
+        let port_err = |port: &'static str, detail: String| BusError::Port {
+            port,
+            service: service.clone(),
+            detail,
+        };
+        let publisher = self
+            .pubsub::<T>()?
+            .publisher_builder()
+            .max_loaned_samples(1)
+            .create()
+            .map_err(|e| port_err("publisher", format!("{e:?}: at most 2 publishers per topic; is another instance running on this prefix?")))?;
+        let notifier = if T::NOTIFY {
+            Some(
+                self.event::<T>()?
+                    .notifier_builder()
+                    .create()
+                    .map_err(|e| port_err("notifier", format!("{e:?}")))?,
+            )
+        } else {
+            None
+        };
+        Ok(Pub { publisher, notifier })
+    }
+
+    /// A subscriber of topic `T`.
+    pub fn subscriber<T: Topic>(&self) -> Result<Sub<T>, BusError> {
+        let service = self.cfg.service_name::<T>();
+        let subscriber = self
+            .pubsub::<T>()?
+            .subscriber_builder()
+            .buffer_size(T::BUFFER)
+            .create()
+            .map_err(|e| BusError::Port { port: "subscriber", service, detail: format!("{e:?}") })?;
+        Ok(Sub { subscriber, _topic: PhantomData })
+    }
+
+    /// A listener on topic `T`'s event: lets a reader block until a publisher of `T` sent.
+    pub fn listener<T: Topic>(&self) -> Result<Listener, BusError> {
+        let service = self.cfg.service_name::<T>();
+        let listener = self
+            .event::<T>()?
+            .listener_builder()
+            .create()
+            .map_err(|e| BusError::Port { port: "listener", service, detail: format!("{e:?}") })?;
+        Ok(Listener { listener, topic: T::NAME })
+    }
+}
+
+type PortFactoryPubSub<T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
+type PortFactoryEvent = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
+
+fn explain_pubsub(e: &PublishSubscribeOpenOrCreateError) -> String {
+    use PublishSubscribeCreateError as C;
+    use PublishSubscribeOpenError as O;
+    match e {
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(O::IncompatibleTypes) => format!(
+            "the peer uses another payload type: it speaks another tdyn protocol version (this build speaks v{PROTOCOL_VERSION}); build both sides from the same tdyn release"
+        ),
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(O::InsufficientPermissions)
+        | PublishSubscribeOpenOrCreateError::PublishSubscribeCreateError(C::InsufficientPermissions) => {
+            "the service belongs to another user; run every tdyn process of one robot under the same account (see deploy/README.md)".to_string()
+        }
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+            O::IncompatibleOverflowBehavior
+            | O::DoesNotSupportRequestedMinBufferSize
+            | O::DoesNotSupportRequestedAmountOfPublishers
+            | O::DoesNotSupportRequestedAmountOfSubscribers
+            | O::DoesNotSupportRequestedAmountOfNodes,
+        ) => format!(
+            "the service exists with other settings ({e:?}): it was created by a program that is not tdyn v{PROTOCOL_VERSION}; stop it or use another --prefix"
+        ),
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(O::ServiceInCorruptedState)
+        | PublishSubscribeOpenOrCreateError::PublishSubscribeCreateError(
+            C::ServiceInCorruptedState | C::HangsInCreation,
+        ) => "the service files are corrupted (a process died while creating them); stop all tdyn processes of this prefix and remove its files (rm -rf /tmp/iceoryx2 /dev/shm/iox2_*), or use another --prefix".to_string(),
+        other => format!("{other:?}"),
+    }
+}
+
+/// Publisher of one topic. Sending never blocks (safe overflow) and never allocates.
+#[derive(Debug)]
+pub struct Pub<T: Topic> {
+    publisher: Publisher<ipc::Service, T, ()>,
+    notifier: Option<Notifier<ipc::Service>>,
+}
+
+impl<T: Topic> Pub<T> {
+    /// Sends `value` to every subscriber (overwriting their oldest sample when full) and
+    /// wakes listeners. Returns the number of subscribers reached.
+    pub fn publish(&self, value: &T) -> Result<usize, BusError> {
+        let sample = self.publisher.loan_uninit().map_err(|_| BusError::Send(T::NAME))?;
+        let reached = sample.write_payload(*value).send().map_err(|_| BusError::Send(T::NAME))?;
+        if let Some(n) = &self.notifier {
+            n.notify().map_err(|_| BusError::Send(T::NAME))?;
+        }
+        Ok(reached)
+    }
+}
+
+/// Subscriber of one topic.
+#[derive(Debug)]
+pub struct Sub<T: Topic> {
+    subscriber: Subscriber<ipc::Service, T, ()>,
+    _topic: PhantomData<T>,
+}
+
+impl<T: Topic> Sub<T> {
+    /// Drains the queue and returns the newest sample, or `None` when nothing new arrived.
+    /// Never blocks, never allocates.
+    pub fn take_latest(&self) -> Result<Option<T>, BusError> {
+        let mut latest = None;
+        while let Some(sample) = self.subscriber.receive().map_err(|_| BusError::Receive(T::NAME))? {
+            latest = Some(*sample);
+        }
+        Ok(latest)
+    }
+
+    /// Drains the queue, handing every sample to `f` in order.
+    pub fn take_each(&self, mut f: impl FnMut(&T)) -> Result<usize, BusError> {
+        let mut n = 0;
+        while let Some(sample) = self.subscriber.receive().map_err(|_| BusError::Receive(T::NAME))? {
+            f(&sample);
+            n += 1;
+        }
+        Ok(n)
+    }
+}
+
+/// Event listener of one topic: blocks until a publisher sent (or a timeout).
+#[derive(Debug)]
+pub struct Listener {
+    listener: IoxListener<ipc::Service>,
+    topic: &'static str,
+}
+
+impl Listener {
+    /// Waits at most `timeout` for the topic's event and consumes all pending ones. Returns
+    /// `true` if an event came, `false` on timeout or when a signal interrupted the wait
+    /// (the caller then checks its stop flag).
+    pub fn wait(&self, timeout: Duration) -> Result<bool, BusError> {
+        match self.listener.timed_wait(|_| {}, timeout) {
+            Ok(n) => Ok(n > 0),
+            Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(false),
+            Err(_) => Err(BusError::Wait(self.topic)),
+        }
+    }
+
+    /// Consumes pending events without blocking.
+    pub fn drain(&self) -> Result<(), BusError> {
+        self.listener.try_wait(|_| {}).map(|_| ()).map_err(|_| BusError::Wait(self.topic))
+    }
+}

@@ -1,0 +1,110 @@
+//! Monotonic time and absolute-deadline periodic release.
+
+/// CLOCK_MONOTONIC now, in nanoseconds.
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns`. Returns `false` if a signal cut the
+/// sleep short (the caller checks its stop flag and may call again).
+pub fn sleep_until_ns(deadline_ns: u64) -> bool {
+    let ts = libc::timespec {
+        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
+    };
+    // SAFETY: `ts` is a valid timespec; the remainder pointer may be null with TIMER_ABSTIME.
+    let rc = unsafe {
+        libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, core::ptr::null_mut())
+    };
+    rc == 0
+}
+
+/// One release of a periodic loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Release {
+    /// When the cycle was scheduled to start [ns, CLOCK_MONOTONIC].
+    pub scheduled_ns: u64,
+    /// When it actually started.
+    pub actual_ns: u64,
+    /// Deadline of this cycle (the next scheduled release).
+    pub deadline_ns: u64,
+    /// Whole periods skipped because the loop woke up later than one full period.
+    pub skipped: u64,
+}
+
+impl Release {
+    /// Wake-up latency: actual minus scheduled release [ns].
+    pub fn latency_ns(&self) -> u64 {
+        self.actual_ns.saturating_sub(self.scheduled_ns)
+    }
+}
+
+/// Periodic release on absolute deadlines: `next += period`, so jitter never accumulates
+/// into drift. When the loop falls behind by whole periods, those releases are skipped (and
+/// counted) instead of being run back to back.
+#[derive(Debug, Clone)]
+pub struct Periodic {
+    period_ns: u64,
+    next_ns: u64,
+}
+
+impl Periodic {
+    /// A clock whose first release is one period from now.
+    pub fn new(period_ns: u64) -> Periodic {
+        Periodic { period_ns, next_ns: monotonic_ns() + period_ns }
+    }
+
+    /// Period [ns].
+    pub fn period_ns(&self) -> u64 {
+        self.period_ns
+    }
+
+    /// Sleeps until the next release. Returns `None` if a signal interrupted the sleep
+    /// (check the stop flag, then call again).
+    pub fn wait(&mut self) -> Option<Release> {
+        if !sleep_until_ns(self.next_ns) && monotonic_ns() < self.next_ns {
+            return None;
+        }
+        let actual_ns = monotonic_ns();
+        let mut scheduled_ns = self.next_ns;
+        let mut skipped = 0;
+        // Woke up more than a period late: the releases in between are gone.
+        while actual_ns >= scheduled_ns + self.period_ns {
+            scheduled_ns += self.period_ns;
+            skipped += 1;
+        }
+        self.next_ns = scheduled_ns + self.period_ns;
+        Some(Release { scheduled_ns, actual_ns, deadline_ns: self.next_ns, skipped })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn periodic_releases_are_spaced_by_the_period_on_average() {
+        // Counts releases, not timing: 20 releases at 1 ms must cover at least 19 periods of
+        // scheduled time and every release must be at or after its schedule.
+        let mut clock = Periodic::new(1_000_000);
+        let mut first = None;
+        let mut last = 0;
+        let mut skipped = 0;
+        for _ in 0..20 {
+            let r = loop {
+                if let Some(r) = clock.wait() {
+                    break r;
+                }
+            };
+            assert!(r.actual_ns >= r.scheduled_ns);
+            assert_eq!(r.deadline_ns, r.scheduled_ns + 1_000_000);
+            first.get_or_insert(r.scheduled_ns);
+            last = r.scheduled_ns;
+            skipped += r.skipped;
+        }
+        assert_eq!(last - first.unwrap(), (19 + skipped) * 1_000_000);
+    }
+}

@@ -1,0 +1,17 @@
+//! Tools of the real-time shells (controller loop, bridge runner):
+//!
+//! - [`clock`]: CLOCK_MONOTONIC time and a periodic release on absolute deadlines
+//!   (`clock_nanosleep(TIMER_ABSTIME)`: `next += period`, never `sleep(period)`).
+//! - [`setup`]: mlockall, SCHED_FIFO, CPU affinity and a prefaulted stack, each of which
+//!   degrades to a warning where the process lacks the rights.
+//! - [`stats`]: preallocated latency histograms that record without allocating and
+//!   summarize into the protocol's [`tdyn_protocol::Figures`].
+#![warn(missing_docs)]
+
+pub mod clock;
+pub mod setup;
+pub mod stats;
+
+pub use clock::{monotonic_ns, Periodic, Release};
+pub use setup::{RtReport, RtSettings};
+pub use stats::LatencyHistogram;

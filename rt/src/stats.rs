@@ -1,0 +1,96 @@
+//! Allocation-free latency histograms.
+
+use hdrhistogram::Histogram;
+use tdyn_protocol::Figures;
+
+/// A histogram of nanosecond values from 1 ns to 10 s at 3 significant digits, allocated
+/// once at construction. Recording saturates at the top instead of growing (growing would
+/// allocate in the loop).
+#[derive(Debug, Clone)]
+pub struct LatencyHistogram {
+    hist: Histogram<u64>,
+}
+
+/// Largest value kept exactly [ns]; larger ones are recorded as this.
+pub const MAX_TRACKED_NS: u64 = 10_000_000_000;
+
+impl Default for LatencyHistogram {
+    fn default() -> Self {
+        LatencyHistogram::new()
+    }
+}
+
+impl LatencyHistogram {
+    /// Allocates the buckets (start-up only).
+    pub fn new() -> LatencyHistogram {
+        let mut hist = Histogram::<u64>::new_with_bounds(1, MAX_TRACKED_NS, 3)
+            .expect("constant bounds are valid");
+        hist.auto(false);
+        LatencyHistogram { hist }
+    }
+
+    /// Records one value [ns]. Never allocates.
+    pub fn record(&mut self, ns: u64) {
+        let _ = self.hist.record(ns.clamp(1, MAX_TRACKED_NS));
+    }
+
+    /// Number of values recorded.
+    pub fn len(&self) -> u64 {
+        self.hist.len()
+    }
+
+    /// True when nothing was recorded.
+    pub fn is_empty(&self) -> bool {
+        self.hist.is_empty()
+    }
+
+    /// Forgets all values (keeps the buckets).
+    pub fn clear(&mut self) {
+        self.hist.reset();
+    }
+
+    /// Value at quantile `q` in [0, 1] [ns].
+    pub fn quantile_ns(&self, q: f64) -> u64 {
+        self.hist.value_at_quantile(q)
+    }
+
+    /// Summary for status topics and reports. Never allocates.
+    pub fn figures(&self) -> Figures {
+        if self.hist.is_empty() {
+            return Figures::default();
+        }
+        Figures {
+            count: self.hist.len(),
+            min_ns: self.hist.min(),
+            p50_ns: self.hist.value_at_quantile(0.50),
+            p99_ns: self.hist.value_at_quantile(0.99),
+            p999_ns: self.hist.value_at_quantile(0.999),
+            max_ns: self.hist.max(),
+        }
+    }
+
+    /// The underlying histogram (for reports and plots, outside the loop).
+    pub fn histogram(&self) -> &Histogram<u64> {
+        &self.hist
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn figures_follow_the_recorded_values() {
+        let mut h = LatencyHistogram::new();
+        for v in 1..=1000u64 {
+            h.record(v * 1000);
+        }
+        let f = h.figures();
+        assert_eq!(f.count, 1000);
+        assert!((f.p50_ns as f64 - 500_000.0).abs() < 1_000.0, "{f:?}");
+        assert!((f.p99_ns as f64 - 990_000.0).abs() < 2_000.0, "{f:?}");
+        assert!(f.max_ns >= 999_000);
+        h.record(u64::MAX);
+        assert!(h.figures().max_ns >= MAX_TRACKED_NS - MAX_TRACKED_NS / 500);
+    }
+}
