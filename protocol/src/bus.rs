@@ -21,8 +21,8 @@ use iceoryx2::service::builder::publish_subscribe::{
     PublishSubscribeCreateError, PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
 };
 
-use crate::names::{BusConfig, NameError, Topic};
 use crate::PROTOCOL_VERSION;
+use crate::names::{BusConfig, NameError, Topic};
 
 /// Anything that can go wrong while opening or using the bus. Messages say what to do.
 #[derive(Debug, thiserror::Error)]
@@ -104,7 +104,11 @@ impl Bus {
                     other => format!("{other}; check that {} is writable and /dev/shm is mounted", cfg.root),
                 },
             })?;
-        Ok(Bus { node, cfg: cfg.clone(), iox })
+        Ok(Bus {
+            node,
+            cfg: cfg.clone(),
+            iox,
+        })
     }
 
     /// The configuration this bus was opened with.
@@ -130,9 +134,7 @@ impl Bus {
         n
     }
 
-    fn pubsub<T: Topic>(
-        &self,
-    ) -> Result<PortFactoryPubSub<T>, BusError> {
+    fn pubsub<T: Topic>(&self) -> Result<PortFactoryPubSub<T>, BusError> {
         let service = self.cfg.service_name::<T>();
         let name: ServiceName = service.as_str().try_into().map_err(|_| BusError::Service {
             service: service.clone(),
@@ -148,7 +150,10 @@ impl Bus {
             .max_subscribers(8)
             .max_nodes(16)
             .open_or_create()
-            .map_err(|e| BusError::Service { reason: explain_pubsub(&e), service })
+            .map_err(|e| BusError::Service {
+                reason: explain_pubsub(&e),
+                service,
+            })
     }
 
     fn event<T: Topic>(&self) -> Result<PortFactoryEvent, BusError> {
@@ -164,7 +169,10 @@ impl Bus {
             .max_listeners(8)
             .max_nodes(16)
             .open_or_create()
-            .map_err(|e| BusError::Service { service, reason: format!("event service: {e:?}") })
+            .map_err(|e| BusError::Service {
+                service,
+                reason: format!("event service: {e:?}"),
+            })
     }
 
     /// A publisher of topic `T`; it also raises the topic's event when `T::NOTIFY`.
@@ -191,7 +199,10 @@ impl Bus {
         } else {
             None
         };
-        Ok(Pub { publisher, notifier })
+        Ok(Pub {
+            publisher,
+            notifier,
+        })
     }
 
     /// A subscriber of topic `T`.
@@ -202,8 +213,15 @@ impl Bus {
             .subscriber_builder()
             .buffer_size(T::BUFFER)
             .create()
-            .map_err(|e| BusError::Port { port: "subscriber", service, detail: format!("{e:?}") })?;
-        Ok(Sub { subscriber, _topic: PhantomData })
+            .map_err(|e| BusError::Port {
+                port: "subscriber",
+                service,
+                detail: format!("{e:?}"),
+            })?;
+        Ok(Sub {
+            subscriber,
+            _topic: PhantomData,
+        })
     }
 
     /// A listener on topic `T`'s event: lets a reader block until a publisher of `T` sent.
@@ -213,12 +231,20 @@ impl Bus {
             .event::<T>()?
             .listener_builder()
             .create()
-            .map_err(|e| BusError::Port { port: "listener", service, detail: format!("{e:?}") })?;
-        Ok(Listener { listener, topic: T::NAME })
+            .map_err(|e| BusError::Port {
+                port: "listener",
+                service,
+                detail: format!("{e:?}"),
+            })?;
+        Ok(Listener {
+            listener,
+            topic: T::NAME,
+        })
     }
 }
 
-type PortFactoryPubSub<T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
+type PortFactoryPubSub<T> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
 type PortFactoryEvent = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
 
 fn explain_pubsub(e: &PublishSubscribeOpenOrCreateError) -> String {
@@ -260,8 +286,14 @@ impl<T: Topic> Pub<T> {
     /// Sends `value` to every subscriber (overwriting their oldest sample when full) and
     /// wakes listeners. Returns the number of subscribers reached.
     pub fn publish(&self, value: &T) -> Result<usize, BusError> {
-        let sample = self.publisher.loan_uninit().map_err(|_| BusError::Send(T::NAME))?;
-        let reached = sample.write_payload(*value).send().map_err(|_| BusError::Send(T::NAME))?;
+        let sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|_| BusError::Send(T::NAME))?;
+        let reached = sample
+            .write_payload(*value)
+            .send()
+            .map_err(|_| BusError::Send(T::NAME))?;
         if let Some(n) = &self.notifier {
             n.notify().map_err(|_| BusError::Send(T::NAME))?;
         }
@@ -281,7 +313,11 @@ impl<T: Topic> Sub<T> {
     /// Never blocks, never allocates.
     pub fn take_latest(&self) -> Result<Option<T>, BusError> {
         let mut latest = None;
-        while let Some(sample) = self.subscriber.receive().map_err(|_| BusError::Receive(T::NAME))? {
+        while let Some(sample) = self
+            .subscriber
+            .receive()
+            .map_err(|_| BusError::Receive(T::NAME))?
+        {
             latest = Some(*sample);
         }
         Ok(latest)
@@ -290,7 +326,11 @@ impl<T: Topic> Sub<T> {
     /// Drains the queue, handing every sample to `f` in order.
     pub fn take_each(&self, mut f: impl FnMut(&T)) -> Result<usize, BusError> {
         let mut n = 0;
-        while let Some(sample) = self.subscriber.receive().map_err(|_| BusError::Receive(T::NAME))? {
+        while let Some(sample) = self
+            .subscriber
+            .receive()
+            .map_err(|_| BusError::Receive(T::NAME))?
+        {
             f(&sample);
             n += 1;
         }
@@ -319,6 +359,9 @@ impl Listener {
 
     /// Consumes pending events without blocking.
     pub fn drain(&self) -> Result<(), BusError> {
-        self.listener.try_wait(|_| {}).map(|_| ()).map_err(|_| BusError::Wait(self.topic))
+        self.listener
+            .try_wait(|_| {})
+            .map(|_| ())
+            .map_err(|_| BusError::Wait(self.topic))
     }
 }

@@ -20,7 +20,9 @@ pub const ROOT_ENV: &str = "TDYN_IOX_ROOT";
 pub const PREFIX_ENV: &str = "TDYN_PREFIX";
 
 /// A topic: a payload type bound to a service name and its quality of service.
-pub trait Topic: core::fmt::Debug + Copy + Default + iceoryx2::prelude::ZeroCopySend + 'static {
+pub trait Topic:
+    core::fmt::Debug + Copy + Default + iceoryx2::prelude::ZeroCopySend + 'static
+{
     /// Service name below the prefix.
     const NAME: &'static str;
     /// Whether publishers also raise an event, so that a reader can block until new data.
@@ -67,7 +69,10 @@ pub struct BusConfig {
 
 impl Default for BusConfig {
     fn default() -> Self {
-        BusConfig { prefix: DEFAULT_PREFIX.to_string(), root: "/tmp/iceoryx2/".to_string() }
+        BusConfig {
+            prefix: DEFAULT_PREFIX.to_string(),
+            root: "/tmp/iceoryx2/".to_string(),
+        }
     }
 }
 
@@ -115,7 +120,10 @@ impl BusConfig {
         if !root.starts_with('/') || root.len() > 40 {
             return Err(NameError::BadRoot(root));
         }
-        Ok(BusConfig { prefix: prefix.to_string(), root })
+        Ok(BusConfig {
+            prefix: prefix.to_string(),
+            root,
+        })
     }
 
     /// Full service name of topic `T`.
@@ -134,7 +142,8 @@ impl BusConfig {
         let mut cfg = iceoryx2::config::Config::default();
         cfg.global.prefix = FileName::new(self.file_prefix().as_bytes())
             .map_err(|_| NameError::BadPrefix(self.prefix.clone()))?;
-        let root = Path::new(self.root.as_bytes()).map_err(|_| NameError::BadRoot(self.root.clone()))?;
+        let root =
+            Path::new(self.root.as_bytes()).map_err(|_| NameError::BadRoot(self.root.clone()))?;
         cfg.global.set_root_path(&root);
         Ok(cfg)
     }

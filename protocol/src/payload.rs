@@ -153,7 +153,9 @@ pub struct JointTorque {
 }
 
 /// Latency figures of one measured quantity, in nanoseconds.
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend, PartialEq)]
+#[derive(
+    Debug, Clone, Copy, Default, ZeroCopySend, PartialEq, serde::Serialize, serde::Deserialize,
+)]
 #[type_name("tdyn.v1.Figures")]
 #[repr(C)]
 pub struct Figures {
@@ -254,7 +256,13 @@ macro_rules! zeroed_default {
         }
     )*};
 }
-zeroed_default!(JointState, ForceSensor, JointTorque, ControllerStatus, PlantStatus);
+zeroed_default!(
+    JointState,
+    ForceSensor,
+    JointTorque,
+    ControllerStatus,
+    PlantStatus
+);
 
 #[cfg(test)]
 mod tests {
@@ -272,15 +280,29 @@ mod tests {
     #[test]
     fn unknown_mode_reads_as_stopped() {
         assert_eq!(ControllerMode::from_wire(77), ControllerMode::Stopped);
-        for m in [ControllerMode::Waiting, ControllerMode::Run, ControllerMode::Safe, ControllerMode::Stopped] {
+        for m in [
+            ControllerMode::Waiting,
+            ControllerMode::Run,
+            ControllerMode::Safe,
+            ControllerMode::Stopped,
+        ] {
             assert_eq!(ControllerMode::from_wire(m as u32), m);
         }
     }
 
     #[test]
     fn payload_sizes_have_no_hidden_padding() {
-        assert_eq!(core::mem::size_of::<JointState>(), 8 + 8 + 4 + 4 + 64 + 64 + 4 + 4);
-        assert_eq!(core::mem::size_of::<JointTorque>(), 4 * 8 + 4 + 4 + 64 + 4 + 4);
-        assert_eq!(core::mem::size_of::<ForceSensor>(), 8 + 8 + 4 + 4 + 64 + 4 + 4);
+        assert_eq!(
+            core::mem::size_of::<JointState>(),
+            8 + 8 + 4 + 4 + 64 + 64 + 4 + 4
+        );
+        assert_eq!(
+            core::mem::size_of::<JointTorque>(),
+            4 * 8 + 4 + 4 + 64 + 4 + 4
+        );
+        assert_eq!(
+            core::mem::size_of::<ForceSensor>(),
+            8 + 8 + 4 + 4 + 64 + 4 + 4
+        );
     }
 }

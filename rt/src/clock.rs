@@ -2,7 +2,10 @@
 
 /// CLOCK_MONOTONIC now, in nanoseconds.
 pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
     // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
     unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
@@ -17,7 +20,12 @@ pub fn sleep_until_ns(deadline_ns: u64) -> bool {
     };
     // SAFETY: `ts` is a valid timespec; the remainder pointer may be null with TIMER_ABSTIME.
     let rc = unsafe {
-        libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, core::ptr::null_mut())
+        libc::clock_nanosleep(
+            libc::CLOCK_MONOTONIC,
+            libc::TIMER_ABSTIME,
+            &ts,
+            core::ptr::null_mut(),
+        )
     };
     rc == 0
 }
@@ -54,7 +62,15 @@ pub struct Periodic {
 impl Periodic {
     /// A clock whose first release is one period from now.
     pub fn new(period_ns: u64) -> Periodic {
-        Periodic { period_ns, next_ns: monotonic_ns() + period_ns }
+        Periodic {
+            period_ns,
+            next_ns: monotonic_ns() + period_ns,
+        }
+    }
+
+    /// The next scheduled release [ns, CLOCK_MONOTONIC].
+    pub fn next_ns(&self) -> u64 {
+        self.next_ns
     }
 
     /// Period [ns].
@@ -77,7 +93,12 @@ impl Periodic {
             skipped += 1;
         }
         self.next_ns = scheduled_ns + self.period_ns;
-        Some(Release { scheduled_ns, actual_ns, deadline_ns: self.next_ns, skipped })
+        Some(Release {
+            scheduled_ns,
+            actual_ns,
+            deadline_ns: self.next_ns,
+            skipped,
+        })
     }
 }
 

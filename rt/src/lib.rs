@@ -9,9 +9,11 @@
 #![warn(missing_docs)]
 
 pub mod clock;
+pub mod events;
 pub mod setup;
 pub mod stats;
 
-pub use clock::{monotonic_ns, Periodic, Release};
+pub use clock::{Periodic, Release, monotonic_ns};
+pub use events::{Event, EventRing};
 pub use setup::{RtReport, RtSettings};
 pub use stats::LatencyHistogram;

@@ -22,7 +22,12 @@ impl RtSettings {
     /// The settings a real-time deployment uses: SCHED_FIFO 80, memory locked, 256 KiB of
     /// stack prefaulted, no pinning (pinning depends on the machine).
     pub fn realtime(priority: i32) -> RtSettings {
-        RtSettings { priority: Some(priority), cpu: None, lock_memory: true, prefault_stack_kib: 256 }
+        RtSettings {
+            priority: Some(priority),
+            cpu: None,
+            lock_memory: true,
+            prefault_stack_kib: 256,
+        }
     }
 
     /// Checks the values, naming the key.
@@ -87,7 +92,9 @@ pub fn apply(settings: &RtSettings) -> RtReport {
         }
     }
     if let Some(priority) = settings.priority {
-        let param = libc::sched_param { sched_priority: priority };
+        let param = libc::sched_param {
+            sched_priority: priority,
+        };
         // SAFETY: `param` is a valid sched_param; 0 means the calling thread.
         let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
         if rc == 0 {
@@ -136,13 +143,20 @@ mod tests {
 
     #[test]
     fn out_of_range_priority_names_the_key() {
-        let s = RtSettings { priority: Some(120), ..RtSettings::default() };
+        let s = RtSettings {
+            priority: Some(120),
+            ..RtSettings::default()
+        };
         assert!(s.validate().unwrap_err().contains("rt.priority"));
     }
 
     #[test]
     fn prefault_and_affinity_to_cpu0_work_or_warn() {
-        let r = apply(&RtSettings { cpu: Some(0), prefault_stack_kib: 64, ..RtSettings::default() });
+        let r = apply(&RtSettings {
+            cpu: Some(0),
+            prefault_stack_kib: 64,
+            ..RtSettings::default()
+        });
         assert!(r.cpu == Some(0) || !r.warnings.is_empty());
     }
 }

@@ -59,12 +59,29 @@ impl LatencyHistogram {
         if self.hist.is_empty() {
             return Figures::default();
         }
+        // One pass over the recorded buckets (a few hundred), instead of one scan of all
+        // 20 000+ buckets per quantile: this runs in the loop at the status rate.
+        let count = self.hist.len();
+        let targets = [0.50, 0.99, 0.999].map(|q: f64| ((q * count as f64).ceil() as u64).max(1));
+        let mut found = [0u64; 3];
+        let mut seen = 0u64;
+        let mut next = 0;
+        for v in self.hist.iter_recorded() {
+            seen += v.count_at_value();
+            while next < 3 && seen >= targets[next] {
+                found[next] = self.hist.highest_equivalent(v.value_iterated_to());
+                next += 1;
+            }
+            if next == 3 {
+                break;
+            }
+        }
         Figures {
-            count: self.hist.len(),
+            count,
             min_ns: self.hist.min(),
-            p50_ns: self.hist.value_at_quantile(0.50),
-            p99_ns: self.hist.value_at_quantile(0.99),
-            p999_ns: self.hist.value_at_quantile(0.999),
+            p50_ns: found[0],
+            p99_ns: found[1],
+            p999_ns: found[2],
             max_ns: self.hist.max(),
         }
     }

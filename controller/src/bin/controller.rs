@@ -1,0 +1,104 @@
+//! `controller`: the tdyn controller process. Parses arguments, loads the scenario, calls
+//! `tdyn_controller::run`, maps the outcome to an exit code.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use clap::Parser;
+use tdyn_controller::config::read_scenario_text;
+use tdyn_controller::{RunError, RunOptions, Tick, Validated};
+use tdyn_protocol::BusConfig;
+
+/// The tdyn controller: high-order target dynamics with computed torque, in a hard-periodic
+/// loop over iceoryx2. Reads joint_state and force_sensor, publishes joint_torque and
+/// controller_status under the prefix.
+///
+/// Exit codes: 0 done, 2 bad configuration, 3 no plant, 4 bus or peer error.
+#[derive(Debug, Parser)]
+#[command(name = "controller", version)]
+struct Args {
+    /// Scenario file (TOML; the [scenario], [controller] and [task] tables are used).
+    /// Default: the paper scenario built into the binary.
+    #[arg(long)]
+    scenario: Option<PathBuf>,
+    /// Service prefix of the robot (default: $TDYN_PREFIX or "tdyn").
+    #[arg(long)]
+    prefix: Option<String>,
+    /// Override controller.tick: "timer" (own clock) or "state" (each joint_state releases a cycle).
+    #[arg(long, value_parser = parse_tick)]
+    tick: Option<Tick>,
+    /// Write the per-cycle run record (bincode) here at exit.
+    #[arg(long)]
+    record: Option<PathBuf>,
+    /// Keep running after the task ends, until stopped (deployment).
+    #[arg(long)]
+    forever: bool,
+    /// Check the configuration and exit.
+    #[arg(long)]
+    check: bool,
+}
+
+fn parse_tick(s: &str) -> Result<Tick, String> {
+    match s {
+        "timer" => Ok(Tick::Timer),
+        "state" => Ok(Tick::State),
+        other => Err(format!("expected \"timer\" or \"state\", got {other:?}")),
+    }
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_target(false)
+        .with_writer(std::io::stderr)
+        .init();
+    let args = Args::parse();
+    let cfg = match read_scenario_text(args.scenario.as_deref())
+        .and_then(|(file, text)| Validated::from_text(&file, &text))
+    {
+        Ok(c) => c,
+        Err(e) => {
+            tracing::error!("{e}");
+            return ExitCode::from(2);
+        }
+    };
+    if args.check {
+        println!("{}: configuration is valid", cfg.file);
+        return ExitCode::SUCCESS;
+    }
+    let bus = match BusConfig::from_flag_or_env(args.prefix.as_deref()) {
+        Ok(b) => b,
+        Err(e) => {
+            tracing::error!("{e}");
+            return ExitCode::from(2);
+        }
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    if let Err(e) = ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed)) {
+        tracing::error!("cannot install the ctrl-c handler: {e}");
+        return ExitCode::from(1);
+    }
+    let opts = RunOptions {
+        bus,
+        record: args.record,
+        tick: args.tick,
+        stop,
+        run_forever: args.forever,
+    };
+    match tdyn_controller::run(&cfg, &opts) {
+        Ok(_) => ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("{e}");
+            ExitCode::from(match e {
+                RunError::NoPlant { .. } => 3,
+                RunError::PeerMismatch { .. } | RunError::Bus(_) => 4,
+                RunError::Record(_) => 1,
+            })
+        }
+    }
+}

@@ -1,0 +1,480 @@
+//! The task: setpoint trajectories of position and force per task axis, from the scenario
+//! file's `[task]` table (a list of segments, not code).
+//!
+//! Each channel (position or force of one axis) starts at its initial value and is moved by
+//! quintic segments: zero velocity and acceleration at both ends, so the commanded
+//! acceleration `xdd_d` that the law feeds forward stays continuous.
+
+use serde::Deserialize;
+
+/// `[task]` of the scenario file.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TaskConfig {
+    /// Desired tip position at t = 0, one value per task axis [m].
+    pub start_x_m: Vec<f64>,
+    /// Desired force at t = 0, one value per task axis [N] (force the tool exerts on the
+    /// environment: pushing down is negative z).
+    pub start_f_n: Vec<f64>,
+    /// Quintic moves of the position setpoint.
+    #[serde(default)]
+    pub position: Vec<PositionSegment>,
+    /// Quintic ramps of the force setpoint.
+    #[serde(default)]
+    pub force: Vec<ForceSegment>,
+}
+
+/// `[[task.position]]`: move `axis` to `to_m` between `start_s` and `end_s`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PositionSegment {
+    /// Task axis name (`y` or `z` for the planar arm).
+    pub axis: String,
+    /// Start time [s].
+    pub start_s: f64,
+    /// End time [s].
+    pub end_s: f64,
+    /// Target position [m].
+    pub to_m: f64,
+}
+
+/// `[[task.force]]`: ramp the desired force of `axis` to `to_n` between `start_s` and `end_s`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ForceSegment {
+    /// Task axis name.
+    pub axis: String,
+    /// Start time [s].
+    pub start_s: f64,
+    /// End time [s].
+    pub end_s: f64,
+    /// Target force [N].
+    pub to_n: f64,
+}
+
+/// Most segments per channel (fixed, so evaluating the task never allocates).
+pub const MAX_SEGMENTS: usize = 16;
+
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct Quintic {
+    start_s: f64,
+    end_s: f64,
+    from: f64,
+    to: f64,
+}
+
+/// One channel: an initial value and time-ordered, non-overlapping quintic segments.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Channel {
+    initial: f64,
+    segments: [Quintic; MAX_SEGMENTS],
+    len: usize,
+}
+
+/// Value, rate and acceleration of a channel at one instant.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Sample {
+    /// Value (m or N).
+    pub value: f64,
+    /// First derivative (m/s or N/s).
+    pub rate: f64,
+    /// Second derivative (m/s^2 or N/s^2).
+    pub accel: f64,
+}
+
+impl Channel {
+    /// A channel that holds `initial` forever.
+    pub fn constant(initial: f64) -> Channel {
+        Channel {
+            initial,
+            segments: [Quintic::default(); MAX_SEGMENTS],
+            len: 0,
+        }
+    }
+
+    /// Evaluates at time `t_s`. Pure, no allocation.
+    pub fn at(&self, t_s: f64) -> Sample {
+        let mut value = self.initial;
+        for seg in &self.segments[..self.len] {
+            if t_s < seg.start_s {
+                break;
+            }
+            if t_s >= seg.end_s {
+                value = seg.to;
+                continue;
+            }
+            let d = seg.end_s - seg.start_s;
+            let tau = (t_s - seg.start_s) / d;
+            let delta = seg.to - seg.from;
+            // s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5: s, s', s'' vanish at both ends except s(1) = 1.
+            let s = tau * tau * tau * (10.0 + tau * (-15.0 + 6.0 * tau));
+            let ds = 30.0 * tau * tau * (1.0 - tau) * (1.0 - tau);
+            let dds = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau);
+            return Sample {
+                value: seg.from + delta * s,
+                rate: delta * ds / d,
+                accel: delta * dds / (d * d),
+            };
+        }
+        Sample {
+            value,
+            rate: 0.0,
+            accel: 0.0,
+        }
+    }
+
+    /// Time after which the channel no longer changes [s].
+    pub fn settled_after_s(&self) -> f64 {
+        if self.len == 0 {
+            0.0
+        } else {
+            self.segments[self.len - 1].end_s
+        }
+    }
+}
+
+/// The whole task for `N` axes: a position channel and a force channel per axis.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Task<const N: usize> {
+    position: [Channel; N],
+    force: [Channel; N],
+}
+
+/// Setpoint of one instant: what the law tracks.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Setpoint<const N: usize> {
+    /// Desired position `x_d` [m].
+    pub x_m: [f64; N],
+    /// Desired velocity `xd_d` [m/s].
+    pub xd_m_s: [f64; N],
+    /// Desired acceleration `xdd_d` [m/s^2].
+    pub xdd_m_s2: [f64; N],
+    /// Desired force `f_d` [N].
+    pub f_n: [f64; N],
+}
+
+/// A task the config cannot describe. The message names the key.
+#[derive(Debug, Clone, thiserror::Error, PartialEq)]
+#[error("{key}: {message}")]
+pub struct TaskError {
+    /// Key path in the scenario file.
+    pub key: String,
+    /// What is wrong and what is expected.
+    pub message: String,
+}
+
+fn err(key: impl Into<String>, message: impl Into<String>) -> TaskError {
+    TaskError {
+        key: key.into(),
+        message: message.into(),
+    }
+}
+
+impl<const N: usize> Task<N> {
+    /// Builds the task from its config, with `axes` the model's task axis names.
+    pub fn new(cfg: &TaskConfig, axes: &[&str; N]) -> Result<Task<N>, TaskError> {
+        let fixed = |key: &str, v: &[f64], unit: &str| -> Result<[f64; N], TaskError> {
+            if v.len() != N {
+                return Err(err(
+                    format!("task.{key}"),
+                    format!(
+                        "expected {N} values [{unit}], one per axis ({}), got {}",
+                        axes.join(", "),
+                        v.len()
+                    ),
+                ));
+            }
+            let mut out = [0.0; N];
+            for (i, x) in v.iter().enumerate() {
+                if !x.is_finite() {
+                    return Err(err(format!("task.{key}[{i}]"), "must be a finite number"));
+                }
+                out[i] = *x;
+            }
+            Ok(out)
+        };
+        let x0 = fixed("start_x_m", &cfg.start_x_m, "m")?;
+        let f0 = fixed("start_f_n", &cfg.start_f_n, "N")?;
+        let mut position = x0.map(Channel::constant);
+        let mut force = f0.map(Channel::constant);
+        let pos: Vec<(&str, f64, f64, f64)> = cfg
+            .position
+            .iter()
+            .map(|s| (s.axis.as_str(), s.start_s, s.end_s, s.to_m))
+            .collect();
+        let frc: Vec<(&str, f64, f64, f64)> = cfg
+            .force
+            .iter()
+            .map(|s| (s.axis.as_str(), s.start_s, s.end_s, s.to_n))
+            .collect();
+        add_segments(&mut position, &pos, axes, "position", "to_m")?;
+        add_segments(&mut force, &frc, axes, "force", "to_n")?;
+        Ok(Task { position, force })
+    }
+
+    /// The setpoint at task time `t_s`. Pure, no allocation.
+    pub fn at(&self, t_s: f64) -> Setpoint<N> {
+        let mut sp = Setpoint {
+            x_m: [0.0; N],
+            xd_m_s: [0.0; N],
+            xdd_m_s2: [0.0; N],
+            f_n: [0.0; N],
+        };
+        for i in 0..N {
+            let p = self.position[i].at(t_s);
+            sp.x_m[i] = p.value;
+            sp.xd_m_s[i] = p.rate;
+            sp.xdd_m_s2[i] = p.accel;
+            sp.f_n[i] = self.force[i].at(t_s).value;
+        }
+        sp
+    }
+
+    /// Time after which no setpoint changes [s].
+    pub fn settled_after_s(&self) -> f64 {
+        self.position
+            .iter()
+            .chain(self.force.iter())
+            .map(Channel::settled_after_s)
+            .fold(0.0, f64::max)
+    }
+}
+
+fn add_segments<const N: usize>(
+    channels: &mut [Channel; N],
+    segs: &[(&str, f64, f64, f64)],
+    axes: &[&str; N],
+    table: &str,
+    to_key: &str,
+) -> Result<(), TaskError> {
+    for (n, &(axis, start, end, to)) in segs.iter().enumerate() {
+        let key = format!("task.{table}[{n}]");
+        let i = axes.iter().position(|a| *a == axis).ok_or_else(|| {
+            err(
+                format!("{key}.axis"),
+                format!("unknown axis {axis:?}: expected one of {}", axes.join(", ")),
+            )
+        })?;
+        if !(start.is_finite() && start >= 0.0) {
+            return Err(err(
+                format!("{key}.start_s"),
+                format!("must be a finite time >= 0 s, got {start}"),
+            ));
+        }
+        if !(end.is_finite() && end > start) {
+            return Err(err(
+                format!("{key}.end_s"),
+                format!("must be later than start_s = {start} s, got {end}"),
+            ));
+        }
+        if !to.is_finite() {
+            return Err(err(format!("{key}.{to_key}"), "must be a finite number"));
+        }
+        let ch = &mut channels[i];
+        if ch.len == MAX_SEGMENTS {
+            return Err(err(
+                key,
+                format!("at most {MAX_SEGMENTS} segments per axis and channel"),
+            ));
+        }
+        let from = if ch.len == 0 {
+            ch.initial
+        } else {
+            ch.segments[ch.len - 1].to
+        };
+        if ch.len > 0 && start < ch.segments[ch.len - 1].end_s {
+            return Err(err(
+                format!("{key}.start_s"),
+                format!(
+                    "segments of axis {axis} must be in time order without overlap: this one starts at {start} s, before the previous one ends at {} s",
+                    ch.segments[ch.len - 1].end_s
+                ),
+            ));
+        }
+        ch.segments[ch.len] = Quintic {
+            start_s: start,
+            end_s: end,
+            from,
+            to,
+        };
+        ch.len += 1;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn paper() -> TaskConfig {
+        TaskConfig {
+            start_x_m: vec![2.05, 0.0],
+            start_f_n: vec![0.0, -100.0],
+            position: vec![
+                PositionSegment {
+                    axis: "y".into(),
+                    start_s: 1.0,
+                    end_s: 4.0,
+                    to_m: 2.95,
+                },
+                PositionSegment {
+                    axis: "z".into(),
+                    start_s: 4.5,
+                    end_s: 5.0,
+                    to_m: 0.05,
+                },
+            ],
+            force: vec![ForceSegment {
+                axis: "z".into(),
+                start_s: 4.5,
+                end_s: 5.0,
+                to_n: 0.0,
+            }],
+        }
+    }
+
+    #[test]
+    fn quintic_has_zero_rate_and_accel_at_both_ends_and_hits_the_target() {
+        let task = Task::<2>::new(&paper(), &["y", "z"]).unwrap();
+        let a = task.at(1.0);
+        assert_eq!(a.x_m[0], 2.05);
+        assert_eq!((a.xd_m_s[0], a.xdd_m_s2[0]), (0.0, 0.0));
+        let mid = task.at(2.5);
+        assert!((mid.x_m[0] - 2.5).abs() < 1e-12);
+        // Peak velocity of a quintic is 15/8 of the mean velocity.
+        assert!((mid.xd_m_s[0] - 15.0 / 8.0 * 0.9 / 3.0).abs() < 1e-12);
+        let end = task.at(4.0);
+        assert!((end.x_m[0] - 2.95).abs() < 1e-12 && end.xd_m_s[0] == 0.0);
+        assert_eq!(task.at(3.999_999).xdd_m_s2[0].abs() < 1e-4, true);
+        assert_eq!(task.at(6.0).f_n, [0.0, 0.0]);
+        assert_eq!(task.at(0.0).f_n, [0.0, -100.0]);
+        assert!((task.at(6.0).x_m[1] - 0.05).abs() < 1e-15);
+        assert_eq!(task.settled_after_s(), 5.0);
+    }
+
+    #[test]
+    fn rate_is_the_derivative_of_value() {
+        let task = Task::<2>::new(&paper(), &["y", "z"]).unwrap();
+        let h = 1e-6;
+        for t in [1.3, 2.0, 3.7] {
+            let fd = (task.at(t + h).x_m[0] - task.at(t - h).x_m[0]) / (2.0 * h);
+            assert!((fd - task.at(t).xd_m_s[0]).abs() < 1e-6);
+            let fdd = (task.at(t + h).xd_m_s[0] - task.at(t - h).xd_m_s[0]) / (2.0 * h);
+            assert!((fdd - task.at(t).xdd_m_s2[0]).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn bad_segments_name_the_key() {
+        let mut c = paper();
+        c.position[0].axis = "x".into();
+        assert_eq!(
+            Task::<2>::new(&c, &["y", "z"]).unwrap_err().key,
+            "task.position[0].axis"
+        );
+        let mut c = paper();
+        c.position[1] = PositionSegment {
+            axis: "y".into(),
+            start_s: 3.0,
+            end_s: 5.0,
+            to_m: 2.0,
+        };
+        let e = Task::<2>::new(&c, &["y", "z"]).unwrap_err();
+        assert_eq!(e.key, "task.position[1].start_s");
+        assert!(e.message.contains("overlap"));
+        let mut c = paper();
+        c.force[0].end_s = 4.0;
+        assert_eq!(
+            Task::<2>::new(&c, &["y", "z"]).unwrap_err().key,
+            "task.force[0].end_s"
+        );
+        let mut c = paper();
+        c.start_f_n = vec![1.0];
+        assert!(
+            Task::<2>::new(&c, &["y", "z"])
+                .unwrap_err()
+                .message
+                .contains("expected 2 values")
+        );
+    }
+}
+
+/// Resume blend: when the controller returns to run mode, the task setpoint may be far from
+/// where the arm is. The setpoint then starts at the measured position and force and joins
+/// the task along a quintic over `duration_s`, so the torque does not jump.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Blend<const N: usize> {
+    start_s: f64,
+    duration_s: f64,
+    dx_m: [f64; N],
+    df_n: [f64; N],
+}
+
+impl<const N: usize> Blend<N> {
+    /// A blend starting at `t_s` from `measured_x_m`/`measured_f_n` towards the setpoint `sp`.
+    pub fn start(
+        t_s: f64,
+        duration_s: f64,
+        sp: &Setpoint<N>,
+        measured_x_m: [f64; N],
+        measured_f_n: [f64; N],
+    ) -> Self {
+        let mut dx_m = [0.0; N];
+        let mut df_n = [0.0; N];
+        for i in 0..N {
+            dx_m[i] = measured_x_m[i] - sp.x_m[i];
+            df_n[i] = measured_f_n[i] - sp.f_n[i];
+        }
+        Blend {
+            start_s: t_s,
+            duration_s: duration_s.max(1e-6),
+            dx_m,
+            df_n,
+        }
+    }
+
+    /// `sp` with the remaining offset applied at `t_s`; `None` once the blend is over.
+    pub fn apply(&self, t_s: f64, sp: &Setpoint<N>) -> Option<Setpoint<N>> {
+        let d = self.duration_s;
+        let tau = (t_s - self.start_s) / d;
+        if tau >= 1.0 {
+            return None;
+        }
+        let tau = tau.max(0.0);
+        // Remaining fraction r = 1 - s(tau), with s the quintic of `Channel::at`.
+        let r = 1.0 - tau * tau * tau * (10.0 + tau * (-15.0 + 6.0 * tau));
+        let dr = -30.0 * tau * tau * (1.0 - tau) * (1.0 - tau) / d;
+        let ddr = -60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau) / (d * d);
+        let mut out = *sp;
+        for i in 0..N {
+            out.x_m[i] += self.dx_m[i] * r;
+            out.xd_m_s[i] += self.dx_m[i] * dr;
+            out.xdd_m_s2[i] += self.dx_m[i] * ddr;
+            out.f_n[i] += self.df_n[i] * r;
+        }
+        Some(out)
+    }
+}
+
+#[cfg(test)]
+mod blend_tests {
+    use super::*;
+
+    #[test]
+    fn blend_starts_at_the_measurement_and_ends_on_the_task() {
+        let sp = Setpoint {
+            x_m: [2.0, 0.0],
+            xd_m_s: [0.0; 2],
+            xdd_m_s2: [0.0; 2],
+            f_n: [0.0, -100.0],
+        };
+        let b = Blend::start(3.0, 1.0, &sp, [2.1, 0.05], [0.0, 0.0]);
+        let at0 = b.apply(3.0, &sp).unwrap();
+        assert!((at0.x_m[0] - 2.1).abs() < 1e-12 && (at0.x_m[1] - 0.05).abs() < 1e-12);
+        assert_eq!(at0.f_n, [0.0, 0.0]);
+        assert_eq!(at0.xd_m_s, [0.0, 0.0]);
+        let mid = b.apply(3.5, &sp).unwrap();
+        assert!((mid.x_m[0] - 2.05).abs() < 1e-12);
+        assert!(b.apply(4.0, &sp).is_none());
+    }
+}

@@ -1,0 +1,146 @@
+//! `plant-sim`: the simulated plant process. Parses arguments, loads the scenario's
+//! `[plant]` table, serves the simulator with the bridge runner, maps the outcome to an exit
+//! code.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use clap::Parser;
+use tdyn_plant_sim::bridge::{self, RunnerOptions};
+use tdyn_plant_sim::config::{Clock, PAPER_SCENARIO, ValidatedPlant};
+use tdyn_plant_sim::physics::Sim;
+use tdyn_plant_sim::sim_backend::SimBackend;
+use tdyn_protocol::{BusConfig, MAX_DOF};
+
+/// The tdyn plant simulator: the paper's two-link arm and its stiff environment, publishing
+/// joint_state and force_sensor and applying joint_torque over iceoryx2. It stands in for a
+/// bridge to real drives.
+///
+/// Exit codes: 0 done, 2 bad configuration, 4 bus error.
+#[derive(Debug, Parser)]
+#[command(name = "plant-sim", version)]
+struct Args {
+    /// Scenario file (TOML; the [plant] table is used). Default: the built-in paper scenario.
+    #[arg(long)]
+    scenario: Option<PathBuf>,
+    /// Service prefix of the robot (default: $TDYN_PREFIX or "tdyn").
+    #[arg(long)]
+    prefix: Option<String>,
+    /// Override plant.clock: "realtime" or "lockstep".
+    #[arg(long, value_parser = parse_clock)]
+    clock: Option<Clock>,
+    /// Stop after this many cycles (default: run until stopped).
+    #[arg(long)]
+    cycles: Option<u64>,
+    /// Write the plant's figures (bincode) here at exit.
+    #[arg(long)]
+    summary: Option<PathBuf>,
+    /// Check the configuration and exit.
+    #[arg(long)]
+    check: bool,
+}
+
+fn parse_clock(s: &str) -> Result<Clock, String> {
+    match s {
+        "realtime" => Ok(Clock::Realtime),
+        "lockstep" => Ok(Clock::Lockstep),
+        other => Err(format!(
+            "expected \"realtime\" or \"lockstep\", got {other:?}"
+        )),
+    }
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_target(false)
+        .with_writer(std::io::stderr)
+        .init();
+    let args = Args::parse();
+    let (file, text) = match &args.scenario {
+        None => (
+            "<built-in paper scenario>".to_string(),
+            PAPER_SCENARIO.to_string(),
+        ),
+        Some(p) => match std::fs::read_to_string(p) {
+            Ok(t) => (p.display().to_string(), t),
+            Err(e) => {
+                tracing::error!("{}: cannot read the scenario file: {e}", p.display());
+                return ExitCode::from(2);
+            }
+        },
+    };
+    let cfg = match ValidatedPlant::from_text(&file, &text) {
+        Ok(c) => c,
+        Err(e) => {
+            tracing::error!("{e}");
+            return ExitCode::from(2);
+        }
+    };
+    let sim = match Sim::new(&cfg.sim) {
+        Ok(s) => s,
+        Err(e) => {
+            tracing::error!("{file}: plant.{e}");
+            return ExitCode::from(2);
+        }
+    };
+    if args.check {
+        println!("{file}: plant configuration is valid");
+        return ExitCode::SUCCESS;
+    }
+    let bus = match BusConfig::from_flag_or_env(args.prefix.as_deref()) {
+        Ok(b) => b,
+        Err(e) => {
+            tracing::error!("{e}");
+            return ExitCode::from(2);
+        }
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    if let Err(e) = ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed)) {
+        tracing::error!("cannot install the ctrl-c handler: {e}");
+        return ExitCode::from(1);
+    }
+    let mut safe_damping = [0.0; MAX_DOF];
+    safe_damping[..2].copy_from_slice(&cfg.safe_damping);
+    let opts = RunnerOptions {
+        bus,
+        clock: args.clock.unwrap_or(cfg.raw.clock),
+        period_ns: cfg.period_ns,
+        hold_cycles: cfg.raw.bridge.hold_cycles,
+        safe_damping,
+        status_every_cycles: cfg.raw.bridge.status_every_cycles,
+        max_cycles: args.cycles,
+        rt: cfg.raw.rt.clone(),
+        stop,
+        republish_ns: 100_000_000,
+    };
+    let mut backend = SimBackend::new(sim);
+    match bridge::run(&mut backend, &opts) {
+        Ok(summary) => {
+            if let Some(path) = &args.summary {
+                let bytes =
+                    match bincode::serde::encode_to_vec(&summary, bincode::config::standard()) {
+                        Ok(b) => b,
+                        Err(e) => {
+                            tracing::error!("cannot encode the summary: {e}");
+                            return ExitCode::from(1);
+                        }
+                    };
+                if let Err(e) = std::fs::write(path, bytes) {
+                    tracing::error!("{}: cannot write the summary: {e}", path.display());
+                    return ExitCode::from(1);
+                }
+            }
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            tracing::error!("{e}");
+            ExitCode::from(4)
+        }
+    }
+}

@@ -1,0 +1,80 @@
+//! Pure plant physics (SPEC section 2): arm, environment, force sensor, integrator.
+//!
+//! - [`surface`]: [`SurfaceConfig`], the smooth step `z_s(y)` of Eq. 17, generalized.
+//! - [`environment`]: [`EnvironmentConfig`], where the surface exists and how stiff it is.
+//! - [`sensor`]: [`SensorConfig`] and [`ForceSensor`] (bias plus reproducible Gaussian noise).
+//! - [`config`]: [`SimConfig`] (the `[plant]` table), [`StartConfig`], validation.
+//! - [`sim`]: [`Sim`], the plant state and its RK4 `step`.
+//!
+//! Sign convention (SPEC section 1): `f` is the force the tool exerts ON the environment, in
+//! task axes `[f_y, f_z]`; the environment pushes back with `-f`, so the arm obeys
+//! `M qdd + v = tau - J^T f`. Pressing down on the surface gives `f_z < 0`.
+//!
+//! Nothing here allocates after construction, reads a clock or fails at run time: a state
+//! that turns non-finite is refused and reported by [`Sim::diverged`].
+
+pub mod config;
+pub mod environment;
+pub mod sensor;
+pub mod sim;
+pub mod surface;
+
+pub use config::{MAX_OMEGA_STEP, SimConfig, StartConfig};
+pub use environment::EnvironmentConfig;
+pub use sensor::{ForceSensor, SensorConfig};
+pub use sim::{PlantRates, Sim};
+pub use surface::SurfaceConfig;
+
+/// An invalid configuration value.
+///
+/// `key` is the path relative to the `[plant]` table (e.g. `environment.stiffness_n_per_m`),
+/// and `Display` starts with it, so a caller can prefix the table: `format!("plant.{err}")`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{key} {problem}")]
+pub struct ConfigError {
+    /// Dotted key path relative to `[plant]`, e.g. `environment.surface.step_end_y_m`.
+    pub key: String,
+    /// What is wrong and what to do, e.g. `must be >= 0, got -5; ...`.
+    pub problem: String,
+}
+
+impl ConfigError {
+    pub(crate) fn new(key: impl Into<String>, problem: impl Into<String>) -> Self {
+        Self {
+            key: key.into(),
+            problem: problem.into(),
+        }
+    }
+
+    /// The same error with `table.` prefixed to its key (for nested tables).
+    pub fn under(self, table: &str) -> Self {
+        Self {
+            key: format!("{table}.{}", self.key),
+            problem: self.problem,
+        }
+    }
+}
+
+/// `Err` naming `key` unless `value` is finite.
+pub(crate) fn require_finite(key: &str, value: f64) -> Result<(), ConfigError> {
+    if value.is_finite() {
+        Ok(())
+    } else {
+        Err(ConfigError::new(
+            key,
+            format!("must be a finite number, got {value}"),
+        ))
+    }
+}
+
+/// `Err` naming `key` unless `value` is finite and `>= 0`.
+pub(crate) fn require_non_negative(key: &str, value: f64, unit: &str) -> Result<(), ConfigError> {
+    require_finite(key, value)?;
+    if value < 0.0 {
+        return Err(ConfigError::new(
+            key,
+            format!("must be >= 0, got {value}; give a value in {unit}, 0 to disable"),
+        ));
+    }
+    Ok(())
+}

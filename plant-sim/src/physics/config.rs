@@ -1,0 +1,263 @@
+//! The `[plant]` table: everything the simulated plant needs, validated in one place.
+
+use serde::{Deserialize, Serialize};
+
+use tdyn_model::{Elbow, TwoLinkParams, TwoLinkPlanar};
+
+use super::{ConfigError, EnvironmentConfig, SensorConfig, require_finite};
+
+/// Largest allowed `omega * h` for the stiffest contact mode (`omega` its natural frequency,
+/// `h` the RK4 step).
+///
+/// Classical RK4 is stable up to `omega h ~ 2.8` on an undamped oscillator, but accuracy is
+/// what matters here: at `omega h = 0.1` the per-step amplitude error is `(omega h)^6 / 144 ~
+/// 7e-9` and the relative frequency error `(omega h)^4 / 120 ~ 1e-6`, so the simulated contact
+/// force is essentially exact while the step stays affordable.
+pub const MAX_OMEGA_STEP: f64 = 0.1;
+
+/// Initial condition: the tip at rest at `tip_m` on the `elbow` branch (`[plant.start]`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StartConfig {
+    /// Tip position `[y, z]` \[m\].
+    pub tip_m: [f64; 2],
+    /// Inverse-kinematics branch.
+    pub elbow: Elbow,
+}
+
+impl StartConfig {
+    /// The paper's start: at rest 2 mm above the surface at (2.05, 0.002), elbow up.
+    pub fn paper() -> Self {
+        Self {
+            tip_m: [2.05, 0.002],
+            elbow: Elbow::Up,
+        }
+    }
+}
+
+/// Configuration of the simulated plant (the `[plant]` table of a scenario).
+///
+/// Build a [`super::Sim`] from it with [`super::Sim::new`], which validates it first.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimConfig {
+    /// Publish period \[s\]: one [`super::Sim::step`] advances the plant this much.
+    pub period_s: f64,
+    /// RK4 substeps per period (the integration step is `period_s / substeps`).
+    pub substeps: u32,
+    /// The arm (`[plant.arm]`).
+    pub arm: TwoLinkParams,
+    /// The contact environment (`[plant.environment]`).
+    pub environment: EnvironmentConfig,
+    /// Initial condition (`[plant.start]`).
+    pub start: StartConfig,
+    /// Force-sensor model (`[plant.sensor]`, optional: ideal by default).
+    #[serde(default)]
+    pub sensor: SensorConfig,
+}
+
+impl SimConfig {
+    /// SPEC section 2: publish at 1 kHz, RK4 at 10 kHz, the paper's arm, environment and
+    /// start pose, an ideal sensor.
+    pub fn paper() -> Self {
+        Self {
+            period_s: 1e-3,
+            substeps: 10,
+            arm: TwoLinkParams::paper(),
+            environment: EnvironmentConfig::paper(),
+            start: StartConfig::paper(),
+            sensor: SensorConfig::default(),
+        }
+    }
+
+    /// The RK4 step `period_s / substeps` \[s\].
+    pub fn step_s(&self) -> f64 {
+        self.period_s / f64::from(self.substeps.max(1))
+    }
+
+    /// Checks everything [`super::Sim::new`] relies on: each value, the start pose's
+    /// reachability, and that the RK4 step resolves the contact (see [`MAX_OMEGA_STEP`]).
+    /// Keys in the error are relative to `[plant]`.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        require_finite("period_s", self.period_s)?;
+        if self.period_s <= 0.0 {
+            return Err(ConfigError::new(
+                "period_s",
+                format!(
+                    "must be > 0 s, got {}; give the publish period (0.001 for 1 kHz)",
+                    self.period_s
+                ),
+            ));
+        }
+        if self.substeps == 0 {
+            return Err(ConfigError::new(
+                "substeps",
+                "must be >= 1, got 0; give the RK4 substeps per period (10 for 10 kHz at a \
+                 1 kHz period)",
+            ));
+        }
+        let arm = TwoLinkPlanar::new(self.arm)
+            .map_err(|e| ConfigError::new(e.key, e.problem).under("arm"))?;
+        self.environment
+            .validate()
+            .map_err(|e| e.under("environment"))?;
+        self.sensor.validate().map_err(|e| e.under("sensor"))?;
+        arm.inverse_kinematics(self.start.tip_m, self.start.elbow)
+            .map_err(|e| ConfigError::new("start.tip_m", e.to_string()))?;
+        self.check_contact_resolution(&arm)
+    }
+
+    /// Rejects an RK4 step too long for the stiffest contact the arm can make.
+    ///
+    /// The contact mode is `m s^2 + C_E s + K_E` with `m` the environment mass plus the
+    /// smallest effective tip mass over all poses (so the bound holds wherever the arm
+    /// touches); `omega` is the magnitude of its fastest root.
+    fn check_contact_resolution(&self, arm: &TwoLinkPlanar) -> Result<(), ConfigError> {
+        let env = &self.environment;
+        let mass_kg = arm.min_tip_mass_kg() + env.mass_kg;
+        let (k, c) = (env.stiffness_n_per_m, env.damping_ns_per_m);
+        let discriminant = c * c - 4.0 * mass_kg * k;
+        let omega_rad_s = if discriminant < 0.0 {
+            (k / mass_kg).sqrt()
+        } else {
+            (c + discriminant.sqrt()) / (2.0 * mass_kg)
+        };
+        let step_s = self.step_s();
+        let omega_step = omega_rad_s * step_s;
+        if omega_step <= MAX_OMEGA_STEP {
+            return Ok(());
+        }
+        let needed = (self.period_s * omega_rad_s / MAX_OMEGA_STEP).ceil();
+        Err(ConfigError::new(
+            "substeps",
+            format!(
+                "= {} gives an RK4 step of {step_s:.3e} s, too long for the contact: \
+                 environment.stiffness_n_per_m = {k} and damping_ns_per_m = {c} on the \
+                 smallest effective tip mass, {mass_kg:.3} kg, put the fastest contact mode at \
+                 {omega_rad_s:.0} rad/s, so omega*h = {omega_step:.3} > {MAX_OMEGA_STEP}; set substeps >= {needed} (or \
+                 shorten period_s)",
+                self.substeps
+            ),
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paper_config_is_valid() {
+        SimConfig::paper().validate().unwrap();
+        assert!((SimConfig::paper().step_s() - 1e-4).abs() < 1e-18);
+    }
+
+    #[test]
+    fn validate_names_keys_relative_to_plant() {
+        let mut c = SimConfig::paper();
+        c.environment.stiffness_n_per_m = -5.0;
+        let msg = c.validate().unwrap_err().to_string();
+        assert!(
+            msg.starts_with("environment.stiffness_n_per_m must be >= 0, got -5"),
+            "{msg}"
+        );
+
+        let mut c = SimConfig::paper();
+        c.arm.link_length_m[1] = 0.0;
+        let msg = c.validate().unwrap_err().to_string();
+        assert!(
+            msg.starts_with("arm.link_length_m[1] must be > 0 m, got 0"),
+            "{msg}"
+        );
+
+        let mut c = SimConfig::paper();
+        c.environment.surface.step_end_y_m = 2.0;
+        assert_eq!(
+            c.validate().unwrap_err().key,
+            "environment.surface.step_end_y_m"
+        );
+
+        let mut c = SimConfig::paper();
+        c.sensor.force_noise_std_n[0] = -0.1;
+        assert_eq!(c.validate().unwrap_err().key, "sensor.force_noise_std_n[0]");
+
+        let mut c = SimConfig::paper();
+        c.start.tip_m = [4.5, 0.0];
+        let err = c.validate().unwrap_err();
+        assert_eq!(err.key, "start.tip_m");
+        assert!(err.problem.contains("4 m"), "{err}");
+
+        let mut c = SimConfig::paper();
+        c.period_s = 0.0;
+        assert_eq!(c.validate().unwrap_err().key, "period_s");
+    }
+
+    #[test]
+    fn validate_rejects_zero_or_too_few_substeps_and_says_how_many() {
+        let mut c = SimConfig::paper();
+        c.substeps = 0;
+        assert_eq!(c.validate().unwrap_err().key, "substeps");
+
+        // Paper arm: smallest tip mass 35/12 kg, so omega = sqrt(1e6 / 2.917) = 586 rad/s
+        // and 1 ms needs ceil(5.86) = 6 substeps.
+        c.substeps = 5;
+        let err = c.validate().unwrap_err();
+        assert_eq!(err.key, "substeps");
+        assert!(err.problem.contains("substeps >= 6"), "{err}");
+        c.substeps = 6;
+        c.validate().unwrap();
+
+        // Heavy damping: the fast real root C/m governs.
+        let mut c = SimConfig::paper();
+        c.environment.damping_ns_per_m = 1e4;
+        let err = c.validate().unwrap_err();
+        assert!(err.problem.contains("substeps >= 34"), "{err}");
+
+        // Free space needs nothing.
+        let mut c = SimConfig::paper();
+        c.environment = EnvironmentConfig::free_space();
+        c.substeps = 1;
+        c.validate().unwrap();
+    }
+
+    #[test]
+    fn config_round_trips_through_toml_and_rejects_unknown_keys() {
+        let text = toml::to_string(&SimConfig::paper()).unwrap();
+        let back: SimConfig = toml::from_str(&text).unwrap();
+        assert_eq!(back, SimConfig::paper());
+
+        let text = r#"
+            period_s = 0.001
+            substeps = 10
+            [arm]
+            link_length_m = [2.0, 2.0]
+            com_m = [1.0, 1.0]
+            mass_kg = [10.0, 10.0]
+            inertia_kgm2 = [3.3333333333333335, 3.3333333333333335]
+            gravity_mps2 = 9.81
+            [environment]
+            y_min_m = 2.0
+            y_max_m = 3.0
+            stiffness_n_per_m = 1e6
+            damping_ns_per_m = 0.0
+            mass_kg = 0.0
+            [environment.surface]
+            base_z_m = 0.0
+            step_start_y_m = 2.25
+            step_end_y_m = 2.75
+            step_depth_m = 0.01
+            [start]
+            tip_m = [2.05, 0.002]
+            elbow = "up"
+        "#;
+        let parsed: SimConfig = toml::from_str(text).unwrap();
+        assert_eq!(parsed, SimConfig::paper());
+
+        let with_typo = text.replace("stiffness_n_per_m", "stifness_n_per_m");
+        assert!(toml::from_str::<SimConfig>(&with_typo).is_err());
+        let with_sensor = format!("{text}\n[sensor]\nforce_noise_std_n = [0.0, 0.5]\n");
+        let parsed: SimConfig = toml::from_str(&with_sensor).unwrap();
+        assert_eq!(parsed.sensor.force_noise_std_n, [0.0, 0.5]);
+        assert_eq!(parsed.sensor.seed, 1);
+    }
+}

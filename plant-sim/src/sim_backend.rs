@@ -1,0 +1,56 @@
+//! The simulator as a [`Backend`] of the bridge runner.
+
+use tdyn_model::JointVec;
+use tdyn_protocol::{MAX_DOF, plant_flags};
+
+use crate::bridge::{Backend, Reading};
+use crate::physics::Sim;
+
+/// The paper's arm and environment behind the runner.
+#[derive(Debug)]
+pub struct SimBackend {
+    sim: Sim,
+}
+
+impl SimBackend {
+    /// Wraps a simulator.
+    pub fn new(sim: Sim) -> SimBackend {
+        SimBackend { sim }
+    }
+
+    /// The simulator.
+    pub fn sim(&self) -> &Sim {
+        &self.sim
+    }
+}
+
+impl Backend for SimBackend {
+    fn dof(&self) -> usize {
+        2
+    }
+
+    fn simulated(&self) -> bool {
+        true
+    }
+
+    fn read(&mut self) -> Reading {
+        let q = self.sim.q_rad();
+        let qd = self.sim.qd_rad_s();
+        let f = self.sim.sensed_force_n();
+        let mut r = Reading::default();
+        r.q_rad[..2].copy_from_slice(q.as_slice());
+        r.qd_rad_s[..2].copy_from_slice(qd.as_slice());
+        r.f_n[..2].copy_from_slice(f.as_slice());
+        if self.sim.in_contact() {
+            r.flags |= plant_flags::IN_CONTACT;
+        }
+        if self.sim.diverged() {
+            r.flags |= plant_flags::DIVERGED;
+        }
+        r
+    }
+
+    fn apply(&mut self, tau_nm: &[f64; MAX_DOF]) {
+        self.sim.step(&JointVec::<2>::new(tau_nm[0], tau_nm[1]));
+    }
+}
