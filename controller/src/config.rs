@@ -588,7 +588,7 @@ mod tests {
 
     #[test]
     fn missing_key_is_named() {
-        let text = with("period_s = 0.001", "");
+        let text = with("period_s = 0.001            # 1 kHz", "");
         let msg = Validated::from_text("s.toml", &text)
             .unwrap_err()
             .to_string();

@@ -1,0 +1,276 @@
+//! What a run shows: `run.csv`, the figures of `summary.json`, and the result table.
+
+use std::io::Write;
+use std::path::Path;
+
+use serde::Serialize;
+use tdyn_controller::{LoopSummary, RunRecord};
+use tdyn_plant_sim::bridge::PlantSummary;
+use tdyn_plant_sim::physics::EnvironmentConfig;
+use tdyn_protocol::{ControllerMode, Figures};
+
+/// Writes `run.csv`: one row per control cycle. Physics only (no timing columns), so two
+/// lockstep runs give byte-identical files.
+pub fn write_csv(record: &RunRecord, env: &EnvironmentConfig, path: &Path) -> std::io::Result<()> {
+    let mut out = std::io::BufWriter::new(std::fs::File::create(path)?);
+    writeln!(
+        out,
+        "t_s,y_m,z_m,y_d_m,z_d_m,f_y_n,f_z_n,f_d_y_n,f_d_z_n,tau1_nm,tau2_nm,q1_rad,q2_rad,qd1_rad_s,qd2_rad_s,z_s_m,h_z,mode,state_seq"
+    )?;
+    for r in &record.rows {
+        writeln!(
+            out,
+            "{:.4},{:.9},{:.9},{:.9},{:.9},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.9},{:.9},{:.9},{:.9},{:.9},{:.9},{},{}",
+            r.t_s,
+            r.x_m[0],
+            r.x_m[1],
+            r.x_d_m[0],
+            r.x_d_m[1],
+            r.f_n[0],
+            r.f_n[1],
+            r.f_d_n[0],
+            r.f_d_n[1],
+            r.tau_nm[0],
+            r.tau_nm[1],
+            r.q_rad[0],
+            r.q_rad[1],
+            r.qd_rad_s[0],
+            r.qd_rad_s[1],
+            surface_height(env, r.x_m[0]).unwrap_or(f64::NAN),
+            r.h_out[1],
+            ControllerMode::from_wire(u32::from(r.mode)).name(),
+            r.state_seq
+        )?;
+    }
+    out.flush()
+}
+
+/// Height of the surface under `y`, `None` where there is no surface.
+pub fn surface_height(env: &EnvironmentConfig, y_m: f64) -> Option<f64> {
+    (y_m >= env.y_min_m && y_m <= env.y_max_m).then(|| env.surface.height_m(y_m))
+}
+
+/// Physics figures of a run (the paper's claims, in numbers).
+#[derive(Debug, Clone, Serialize, Default)]
+pub struct PhysicsFigures {
+    /// First time the tip touches the surface [s].
+    pub contact_s: Option<f64>,
+    /// Largest |f_z| within 0.5 s after first contact [N] (the impact).
+    pub impact_peak_n: f64,
+    /// Largest |f_z - f_d_z| on the flat before the slope, from 0.5 s after contact [N].
+    pub settled_error_before_n: Option<f64>,
+    /// The same as a fraction of |f_d|.
+    pub settled_error_before_rel: Option<f64>,
+    /// Largest |f_z - f_d_z| while the tip is over the slope [N].
+    pub slope_worst_error_n: Option<f64>,
+    /// The same as a fraction of |f_d|.
+    pub slope_worst_error_rel: Option<f64>,
+    /// Largest |f_z - f_d_z| on the flat after the slope, from 0.5 s after leaving it until
+    /// the lift-off begins [N].
+    pub settled_error_after_n: Option<f64>,
+    /// The same as a fraction of |f_d|.
+    pub settled_error_after_rel: Option<f64>,
+    /// Largest |f_z| after the lift-off ended [N] (should be 0: free space).
+    pub force_after_liftoff_n: Option<f64>,
+    /// Tip height at the end [m].
+    pub final_z_m: f64,
+    /// Desired height at the end [m].
+    pub final_z_d_m: f64,
+}
+
+/// Times that split the paper task into phases (from the scenario's task).
+#[derive(Debug, Clone, Copy)]
+pub struct Phases {
+    /// Force setpoint of the contact phase [N] (negative: pushing down).
+    pub f_contact_n: f64,
+    /// When the lift-off ramp starts [s].
+    pub liftoff_start_s: f64,
+    /// When it ends [s].
+    pub liftoff_end_s: f64,
+}
+
+/// Computes the physics figures from the record.
+pub fn physics_figures(record: &RunRecord, env: &EnvironmentConfig, ph: &Phases) -> PhysicsFigures {
+    let rows = &record.rows;
+    let mut fig = PhysicsFigures::default();
+    let Some(last) = rows.last() else { return fig };
+    fig.final_z_m = last.x_m[1];
+    fig.final_z_d_m = last.x_d_m[1];
+    let contact = rows.iter().find(|r| r.f_n[1] < 0.0).map(|r| r.t_s);
+    fig.contact_s = contact;
+    let fd = ph.f_contact_n.abs().max(1e-9);
+    let s = &env.surface;
+    let err = |r: &tdyn_controller::RecordRow| (r.f_n[1] - r.f_d_n[1]).abs();
+    let max_of = |it: &mut dyn Iterator<Item = f64>| {
+        it.fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))))
+    };
+    if let Some(tc) = contact {
+        fig.impact_peak_n = rows
+            .iter()
+            .filter(|r| r.t_s >= tc && r.t_s <= tc + 0.5)
+            .map(|r| r.f_n[1].abs())
+            .fold(0.0, f64::max);
+        let before = max_of(
+            &mut rows
+                .iter()
+                .filter(|r| {
+                    r.t_s >= tc + 0.5 && r.x_m[0] < s.step_start_y_m && r.t_s < ph.liftoff_start_s
+                })
+                .map(err),
+        );
+        fig.settled_error_before_n = before;
+        fig.settled_error_before_rel = before.map(|e| e / fd);
+        let on_slope = max_of(
+            &mut rows
+                .iter()
+                .filter(|r| {
+                    r.x_m[0] >= s.step_start_y_m
+                        && r.x_m[0] <= s.step_end_y_m
+                        && r.t_s < ph.liftoff_start_s
+                })
+                .map(err),
+        );
+        fig.slope_worst_error_n = on_slope;
+        fig.slope_worst_error_rel = on_slope.map(|e| e / fd);
+        let left_slope = rows
+            .iter()
+            .find(|r| r.x_m[0] > s.step_end_y_m)
+            .map(|r| r.t_s);
+        if let Some(tl) = left_slope {
+            let after = max_of(
+                &mut rows
+                    .iter()
+                    .filter(|r| r.t_s >= tl + 0.5 && r.t_s < ph.liftoff_start_s)
+                    .map(err),
+            );
+            fig.settled_error_after_n = after;
+            fig.settled_error_after_rel = after.map(|e| e / fd);
+        }
+    }
+    fig.force_after_liftoff_n = max_of(
+        &mut rows
+            .iter()
+            .filter(|r| r.t_s >= ph.liftoff_end_s)
+            .map(|r| r.f_n[1].abs()),
+    );
+    fig
+}
+
+/// The whole `summary.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    /// Scenario name.
+    pub scenario: String,
+    /// `realtime` or `lockstep`.
+    pub plant_clock: String,
+    /// `timer` or `state`.
+    pub tick: String,
+    /// Physics.
+    pub physics: PhysicsFigures,
+    /// Controller loop figures.
+    pub controller: LoopSummary,
+    /// Plant figures (end-to-end latency, missed torques).
+    pub plant: Option<PlantSummary>,
+    /// Simulated time over wall time of the controller loop.
+    pub speed_vs_realtime: f64,
+    /// Rows in run.csv.
+    pub rows: usize,
+}
+
+fn us(ns: u64) -> f64 {
+    ns as f64 / 1000.0
+}
+
+fn fmt_opt(v: Option<f64>, unit: &str, rel: Option<f64>) -> String {
+    match (v, rel) {
+        (Some(v), Some(r)) => format!("{v:.2} {unit} ({:.2} %)", r * 100.0),
+        (Some(v), None) => format!("{v:.2} {unit}"),
+        _ => "-".to_string(),
+    }
+}
+
+fn fig_row(name: &str, f: &Figures) -> String {
+    if f.count == 0 {
+        return format!("  {name:<22} -");
+    }
+    format!(
+        "  {name:<22} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1}   (n = {})",
+        us(f.min_ns),
+        us(f.p50_ns),
+        us(f.p99_ns),
+        us(f.p999_ns),
+        us(f.max_ns),
+        f.count
+    )
+}
+
+/// The result table printed at the end of `tdyn run`.
+pub fn table(s: &Summary) -> String {
+    let p = &s.physics;
+    let c = &s.controller;
+    let mut out = String::new();
+    out.push_str(&format!(
+        "\nResult of scenario {:?} (plant clock {}, tick {}, {} cycles, {:.1}x real time)\n",
+        s.scenario, s.plant_clock, s.tick, c.cycles, s.speed_vs_realtime
+    ));
+    out.push_str("  physics\n");
+    out.push_str(&format!(
+        "    first contact               {}\n",
+        p.contact_s.map_or("-".into(), |t| format!("t = {t:.3} s"))
+    ));
+    out.push_str(&format!(
+        "    peak force at impact        {:.1} N\n",
+        p.impact_peak_n
+    ));
+    out.push_str(&format!(
+        "    settled force error before  {}\n",
+        fmt_opt(p.settled_error_before_n, "N", p.settled_error_before_rel)
+    ));
+    out.push_str(&format!(
+        "    worst force error on slope  {}\n",
+        fmt_opt(p.slope_worst_error_n, "N", p.slope_worst_error_rel)
+    ));
+    out.push_str(&format!(
+        "    settled force error after   {}\n",
+        fmt_opt(p.settled_error_after_n, "N", p.settled_error_after_rel)
+    ));
+    out.push_str(&format!(
+        "    force after lift-off        {}\n",
+        fmt_opt(p.force_after_liftoff_n, "N", None)
+    ));
+    out.push_str(&format!(
+        "    final tip height            {:.4} m (desired {:.4} m)\n",
+        p.final_z_m, p.final_z_d_m
+    ));
+    out.push_str("  loop\n");
+    out.push_str(&format!(
+        "    deadline misses {} (longest run {}), stale cycles {}, safe-mode entries {}, torque interventions {}\n",
+        c.deadline_misses,
+        c.max_consecutive_misses,
+        c.stale_cycles,
+        c.safe_entries,
+        c.saturated + c.rate_limited + c.non_finite_torques
+    ));
+    out.push_str(&format!(
+        "  {:<22} {:>9} {:>9} {:>9} {:>9} {:>9}  [us]\n",
+        "timing", "min", "p50", "p99", "p99.9", "max"
+    ));
+    out.push_str(&fig_row("wake-up latency", &c.wake_latency));
+    out.push('\n');
+    out.push_str(&fig_row("compute", &c.compute));
+    out.push('\n');
+    out.push_str(&fig_row("sample age at use", &c.sample_age));
+    out.push('\n');
+    if let Some(pl) = &s.plant {
+        out.push_str(&fig_row("end to end", &pl.end_to_end));
+        out.push('\n');
+        out.push_str(&format!(
+            "  plant: {} cycles, {} missed torques (longest run {}), {} safe-torque cycles\n",
+            pl.cycles, pl.missed_torques, pl.max_consecutive_missed, pl.safe_cycles
+        ));
+    }
+    for w in &c.rt_warnings {
+        out.push_str(&format!("  note: {w}\n"));
+    }
+    out
+}

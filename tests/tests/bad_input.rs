@@ -1,0 +1,143 @@
+//! Bad input fails at start with the file, the key and what is expected; a controller
+//! without a plant waits, says so, and gives up with a clear message.
+
+use std::time::Duration;
+
+use tdyn_tests::{Sandbox, paper_scenario, run_with_timeout};
+
+fn stderr_of(sb: &Sandbox, bin: &str, args: &[&str]) -> (i32, String) {
+    let mut cmd = sb.command(bin);
+    cmd.args(args);
+    let o = run_with_timeout(cmd, Duration::from_secs(60));
+    (
+        o.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&o.stderr).to_string(),
+    )
+}
+
+#[test]
+fn malformed_scenario_names_file_line_and_problem() {
+    let sb = Sandbox::new("malformed");
+    let path = sb.write("bad.toml", "[scenario]\nname = \"x\"\nduration_s = = 6\n");
+    for bin in ["controller", "plant-sim"] {
+        let (code, err) = stderr_of(&sb, bin, &["--scenario", path.to_str().unwrap(), "--check"]);
+        assert_eq!(code, 2, "{bin}: {err}");
+        assert!(
+            err.contains("bad.toml:3"),
+            "{bin} names the file and line: {err}"
+        );
+        assert!(!err.contains("panicked"), "{bin}: {err}");
+    }
+    let (code, err) = stderr_of(&sb, "tdyn", &["run", "--scenario", path.to_str().unwrap()]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("bad.toml:3"), "{err}");
+}
+
+#[test]
+fn incomplete_scenario_names_the_missing_key() {
+    let sb = Sandbox::new("incomplete");
+    let text = paper_scenario().replacen("kv_per_s = 40.0\nh_num = [0.0640", "h_num = [0.0640", 1);
+    let path = sb.write("incomplete.toml", &text);
+    let (code, err) = stderr_of(
+        &sb,
+        "controller",
+        &["--scenario", path.to_str().unwrap(), "--check"],
+    );
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("incomplete.toml") && err.contains("missing field `kv_per_s`"),
+        "{err}"
+    );
+}
+
+#[test]
+fn wrong_type_and_unknown_key_are_named() {
+    let sb = Sandbox::new("wrongtype");
+    let text = paper_scenario().replacen("substeps = 10", "substeps = \"ten\"", 1);
+    let path = sb.write("wrongtype.toml", &text);
+    let (code, err) = stderr_of(
+        &sb,
+        "plant-sim",
+        &["--scenario", path.to_str().unwrap(), "--check"],
+    );
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("wrongtype.toml:") && err.contains("invalid type"),
+        "{err}"
+    );
+    let text = paper_scenario().replacen("[plant.arm]", "[plant.arm]\nlenght_m = 2.0", 1);
+    let path = sb.write("unknown.toml", &text);
+    let (code, err) = stderr_of(
+        &sb,
+        "plant-sim",
+        &["--scenario", path.to_str().unwrap(), "--check"],
+    );
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("unknown field `lenght_m`"), "{err}");
+}
+
+#[test]
+fn inconsistent_values_name_the_key_and_the_fix() {
+    let sb = Sandbox::new("inconsistent");
+    let cases = [
+        (
+            "plant-sim",
+            "stiffness_n_per_m = 1.0e6   # K_E",
+            "stiffness_n_per_m = -1.0",
+            "plant.environment.stiffness_n_per_m",
+        ),
+        (
+            "plant-sim",
+            "substeps = 10",
+            "substeps = 1",
+            "plant.substeps",
+        ),
+        (
+            "plant-sim",
+            "mass_kg = [10.0, 10.0]\ninertia_kgm2",
+            "mass_kg = [-10.0, 10.0]\ninertia_kgm2",
+            "plant.arm.mass_kg[0]",
+        ),
+        (
+            "controller",
+            "kv_per_s = 40.0",
+            "kv_per_s = 0.0",
+            "controller.axes.y.kv_per_s",
+        ),
+        (
+            "controller",
+            "h_den = [1.0, 160.0, 0.0]",
+            "h_den = [160.0, 0.0]",
+            "controller.axes.z.h_num / h_den",
+        ),
+    ];
+    for (bin, old, new, key) in cases {
+        let text = paper_scenario().replacen(old, new, 1);
+        assert_ne!(text, paper_scenario(), "fixture {old:?}");
+        let path = sb.write("case.toml", &text);
+        let (code, err) = stderr_of(&sb, bin, &["--scenario", path.to_str().unwrap(), "--check"]);
+        assert_eq!(code, 2, "{bin} {new}: {err}");
+        assert!(
+            err.contains(key),
+            "{bin} {new}: message should name {key}: {err}"
+        );
+        assert!(!err.contains("panicked"), "{err}");
+    }
+}
+
+#[test]
+fn controller_without_plant_waits_says_so_and_gives_up() {
+    let sb = Sandbox::new("noplant");
+    let text = paper_scenario().replacen("wait_for_plant_s = 10.0", "wait_for_plant_s = 1.0", 1);
+    let path = sb.write("noplant.toml", &text);
+    let (code, err) = stderr_of(&sb, "controller", &["--scenario", path.to_str().unwrap()]);
+    assert_eq!(code, 3, "{err}");
+    assert!(
+        err.contains("waiting for joint_state"),
+        "says it waits: {err}"
+    );
+    assert!(
+        err.contains("no joint_state arrived") && err.contains("start plant-sim"),
+        "says what to do: {err}"
+    );
+}
