@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use serde::Deserialize;
-use tdyn_analysis::{Discretization, SosFilter};
+use tdyn_analysis::{AxisSpec, ContactLoop, Discretization, Environment, SosFilter};
 use tdyn_model::{TwoLinkParams, TwoLinkPlanar};
 use tdyn_rt::RtSettings;
 
@@ -336,6 +336,64 @@ pub struct Validated {
     pub file: String,
 }
 
+/// The start-up stability check (paper Eq. 10, and the sampled loop at the real rate with
+/// the real discretization): the same analysis `tdyn analyze` runs. An axis with `H = 0`
+/// has no contact loop to check.
+fn check_contact_stability(
+    name: &str,
+    a: &AxisConfig,
+    period_s: f64,
+    method: Discretization,
+    env: &ExpectedEnvironment,
+) -> Result<(), String> {
+    if a.h_num.iter().all(|v| *v == 0.0) {
+        return Ok(());
+    }
+    let spec = AxisSpec::new(a.kp_per_s2, a.kv_per_s, &a.h_num, &a.h_den);
+    let environment = Environment {
+        me_kg: env.mass_kg,
+        ce_ns_per_m: env.damping_ns_per_m,
+        ke_n_per_m: env.stiffness_n_per_m,
+    };
+    let lp = ContactLoop::new(&spec, &environment).map_err(|err| err.to_string())?;
+    let fmt_roots = |roots: &[tdyn_analysis::C64]| {
+        roots
+            .iter()
+            .map(|r| format!("{:.4}{:+.4}j", r.re, r.im))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let roots = lp.continuous_roots().map_err(|err| err.to_string())?;
+    let stable_c = lp.is_stable_continuous().map_err(|err| err.to_string())?;
+    let poles = lp
+        .discrete_poles(period_s, method, 0)
+        .map_err(|err| err.to_string())?;
+    let stable_d = tdyn_analysis::contact::all_in_unit_disc(&poles);
+    if stable_c && stable_d {
+        return Ok(());
+    }
+    let radius = poles.iter().map(|p| p.norm()).fold(0.0, f64::max);
+    Err(format!(
+        "the contact loop of axis {name} is unstable against the expected environment (K_E = {} N/m, C_E = {} N s/m, M_E = {} kg): continuous roots of G D + E N: [{}]{}; sampled loop at {} s ({:?}): largest |z| = {radius:.4}{}. Redesign H (tdyn design, then check with tdyn analyze), or set controller.allow_unstable = true for a study (never on real drives)",
+        env.stiffness_n_per_m,
+        env.damping_ns_per_m,
+        env.mass_kg,
+        fmt_roots(&roots),
+        if stable_c {
+            " (stable)"
+        } else {
+            " (a root with Re >= 0)"
+        },
+        period_s,
+        method,
+        if stable_d {
+            " (stable)"
+        } else {
+            " (outside the unit circle)"
+        },
+    ))
+}
+
 impl Validated {
     /// Parses and validates scenario `text` from `file`.
     pub fn from_text(file: &str, text: &str) -> Result<Validated, ConfigError> {
@@ -516,6 +574,12 @@ impl Validated {
             }
         }
         c.rt.validate().map_err(|m| e("controller.rt", m))?;
+        if !c.allow_unstable {
+            for name in PLANAR2_AXES {
+                check_contact_stability(name, &c.axes[name], c.period_s, c.discretization, env)
+                    .map_err(|m| e(&format!("controller.axes.{name}"), m))?;
+            }
+        }
         let task = Task::new(&parsed.task, &PLANAR2_AXES).map_err(|te| e(&te.key, te.message))?;
         let law = LawConfig {
             kp,
@@ -600,6 +664,38 @@ mod tests {
         let text = with("kv_per_s = 40.0", "kv_per_s = -40.0");
         let err = Validated::from_text("s.toml", &text).unwrap_err();
         assert!(err.key.ends_with(".kv_per_s"), "{err}");
+    }
+
+    #[test]
+    fn unstable_compensator_is_refused_with_its_roots_unless_allowed() {
+        // Ten times the paper's numerator: the contact loop goes unstable at 1 kHz.
+        let text = with(
+            "h_num = [0.0640, 2.5600, 25.600]",
+            "h_num = [0.640, 25.600, 256.00]",
+        );
+        let err = Validated::from_text("s.toml", &text).unwrap_err();
+        assert_eq!(err.key, "controller.axes.z", "{err}");
+        assert!(
+            err.message.contains("unstable") && err.message.contains("largest |z|"),
+            "{err}"
+        );
+        let allowed = text.replacen(
+            "status_every_cycles = 100   # controller_status",
+            "allow_unstable = true\nstatus_every_cycles = 100   # controller_status",
+            1,
+        );
+        assert!(Validated::from_text("s.toml", &allowed).is_ok());
+        // A stiffer expected environment than the design tolerates is refused too.
+        let stiff = with(
+            "stiffness_n_per_m = 1.0e6\ndamping_ns_per_m = 0.0\nmass_kg = 0.0\n\n[controller.watchdog]",
+            "stiffness_n_per_m = 1.0e8\ndamping_ns_per_m = 0.0\nmass_kg = 0.0\n\n[controller.watchdog]",
+        );
+        assert!(
+            Validated::from_text("s.toml", &stiff)
+                .unwrap_err()
+                .message
+                .contains("K_E = 100000000")
+        );
     }
 
     #[test]

@@ -6,6 +6,7 @@
 //! acceleration `xdd_d` that the law feeds forward stays continuous.
 
 use serde::Deserialize;
+use tdyn_model::surface::SurfaceConfig;
 
 /// `[task]` of the scenario file.
 #[derive(Debug, Clone, Deserialize, PartialEq)]
@@ -22,6 +23,45 @@ pub struct TaskConfig {
     /// Quintic ramps of the force setpoint.
     #[serde(default)]
     pub force: Vec<ForceSegment>,
+    /// Cooperation of the two inputs (paper Sec. 4): feed the roughly known surface forward
+    /// as the normal position input.
+    #[serde(default)]
+    pub surface_feedforward: Option<SurfaceFeedforward>,
+}
+
+/// `[task.surface_feedforward]`: when the surface geometry is roughly known, the normal
+/// position input becomes `z_d = z_task + (z_s(y_d) - base_z_m) + f_d / K_E`: the task's
+/// height plus the known change of the surface under the desired tangential position plus
+/// the penetration at the desired force. This shrinks `E (x_d - x_0)`, the position
+/// disturbance that drives the force error in Eq. 15.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SurfaceFeedforward {
+    /// Normal axis (default `z`).
+    #[serde(default = "axis_z")]
+    pub normal_axis: String,
+    /// Tangential axis the surface varies along (default `y`).
+    #[serde(default = "axis_y")]
+    pub along_axis: String,
+    /// Assumed environment stiffness `K_E` [N/m].
+    pub stiffness_n_per_m: f64,
+    /// Assumed surface profile.
+    pub surface: SurfaceConfig,
+}
+
+fn axis_z() -> String {
+    "z".to_string()
+}
+fn axis_y() -> String {
+    "y".to_string()
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Feedforward {
+    normal: usize,
+    along: usize,
+    inv_ke: f64,
+    surface: SurfaceConfig,
 }
 
 /// `[[task.position]]`: move `axis` to `to_m` between `start_s` and `end_s`.
@@ -138,6 +178,7 @@ impl Channel {
 pub struct Task<const N: usize> {
     position: [Channel; N],
     force: [Channel; N],
+    feedforward: Option<Feedforward>,
 }
 
 /// Setpoint of one instant: what the law tracks.
@@ -209,7 +250,48 @@ impl<const N: usize> Task<N> {
             .collect();
         add_segments(&mut position, &pos, axes, "position", "to_m")?;
         add_segments(&mut force, &frc, axes, "force", "to_n")?;
-        Ok(Task { position, force })
+        let feedforward = match &cfg.surface_feedforward {
+            None => None,
+            Some(ff) => {
+                let key = "task.surface_feedforward";
+                let find = |name: &str, k: &str| {
+                    axes.iter().position(|a| *a == name).ok_or_else(|| {
+                        err(
+                            format!("{key}.{k}"),
+                            format!("unknown axis {name:?}: expected one of {}", axes.join(", ")),
+                        )
+                    })
+                };
+                let normal = find(&ff.normal_axis, "normal_axis")?;
+                let along = find(&ff.along_axis, "along_axis")?;
+                if normal == along {
+                    return Err(err(
+                        format!("{key}.along_axis"),
+                        "must differ from normal_axis",
+                    ));
+                }
+                if !(ff.stiffness_n_per_m.is_finite() && ff.stiffness_n_per_m > 0.0) {
+                    return Err(err(
+                        format!("{key}.stiffness_n_per_m"),
+                        format!("must be > 0 N/m, got {}", ff.stiffness_n_per_m),
+                    ));
+                }
+                ff.surface
+                    .validate()
+                    .map_err(|e| err(format!("{key}.surface.{}", e.key), e.problem))?;
+                Some(Feedforward {
+                    normal,
+                    along,
+                    inv_ke: 1.0 / ff.stiffness_n_per_m,
+                    surface: ff.surface,
+                })
+            }
+        };
+        Ok(Task {
+            position,
+            force,
+            feedforward,
+        })
     }
 
     /// The setpoint at task time `t_s`. Pure, no allocation.
@@ -226,6 +308,16 @@ impl<const N: usize> Task<N> {
             sp.xd_m_s[i] = p.rate;
             sp.xdd_m_s2[i] = p.accel;
             sp.f_n[i] = self.force[i].at(t_s).value;
+        }
+        if let Some(ff) = &self.feedforward {
+            let (n, a) = (ff.normal, ff.along);
+            let y = sp.x_m[a];
+            let (yd, ydd) = (sp.xd_m_s[a], sp.xdd_m_s2[a]);
+            let (slope, curv) = (ff.surface.slope(y), ff.surface.curvature(y));
+            let f = self.force[n].at(t_s);
+            sp.x_m[n] += ff.surface.height_m(y) - ff.surface.base_z_m + f.value * ff.inv_ke;
+            sp.xd_m_s[n] += slope * yd + f.rate * ff.inv_ke;
+            sp.xdd_m_s2[n] += curv * yd * yd + slope * ydd + f.accel * ff.inv_ke;
         }
         sp
     }
@@ -330,7 +422,37 @@ mod tests {
                 end_s: 5.0,
                 to_n: 0.0,
             }],
+            surface_feedforward: None,
         }
+    }
+
+    #[test]
+    fn surface_feedforward_follows_the_known_geometry() {
+        let mut c = paper();
+        c.surface_feedforward = Some(SurfaceFeedforward {
+            normal_axis: "z".into(),
+            along_axis: "y".into(),
+            stiffness_n_per_m: 1e6,
+            surface: SurfaceConfig::paper(),
+        });
+        let task = Task::<2>::new(&c, &["y", "z"]).unwrap();
+        let plain = Task::<2>::new(&paper(), &["y", "z"]).unwrap();
+        // On the flat: the penetration at -100 N, 0.1 mm.
+        assert!((task.at(0.5).x_m[1] - (-1e-4)).abs() < 1e-15);
+        // Mid-slope y_d = 2.5 at t = 2.5 s: z_s = -5 mm.
+        let sp = task.at(2.5);
+        assert!((sp.x_m[1] - (-0.005 - 1e-4)).abs() < 1e-12, "{}", sp.x_m[1]);
+        // The feedforward's velocity is the derivative of its position.
+        let h = 1e-6;
+        let fd = (task.at(2.3 + h).x_m[1] - task.at(2.3 - h).x_m[1]) / (2.0 * h);
+        assert!((fd - task.at(2.3).xd_m_s[1]).abs() < 1e-7);
+        assert_eq!(task.at(2.5).x_m[0], plain.at(2.5).x_m[0]);
+        let mut bad = c.clone();
+        bad.surface_feedforward.as_mut().unwrap().stiffness_n_per_m = 0.0;
+        assert_eq!(
+            Task::<2>::new(&bad, &["y", "z"]).unwrap_err().key,
+            "task.surface_feedforward.stiffness_n_per_m"
+        );
     }
 
     #[test]

@@ -3,6 +3,8 @@
 //! - [`Manipulator`]: the trait the control law and the plant are written against, with the
 //!   number of joints `N` as a const generic (task space has `N` axes too, as in the paper).
 //! - [`TwoLinkPlanar`] ([`planar2`]): the paper's planar two-link arm in the y-z plane.
+//! - [`surface::SurfaceConfig`]: the surface profile `z_s(y)` (Eq. 17): the plant's truth,
+//!   and the controller's geometry feedforward when the surface is roughly known.
 //!
 //! Everything here is pure: no allocation, no I/O, no failure on the hot path. The controller
 //! uses a model as its estimate (`M_hat`, `v_hat`) and the plant as its truth, each built from
@@ -10,6 +12,7 @@
 #![warn(missing_docs)]
 
 pub mod planar2;
+pub mod surface;
 
 pub use planar2::{Elbow, IkError, ParamsError, TwoLinkParams, TwoLinkPlanar};
 

@@ -73,6 +73,9 @@ pub struct PlantConfig {
     /// Force sensor model.
     #[serde(default)]
     pub sensor: SensorConfig,
+    /// Constant force on a static load [N] (the paper's `f_0`; default none).
+    #[serde(default)]
+    pub load_n: [f64; 2],
     /// Runner behaviour.
     #[serde(default)]
     pub bridge: BridgeConfig,
@@ -151,6 +154,7 @@ impl ValidatedPlant {
             environment: p.environment,
             start: p.start,
             sensor: p.sensor,
+            load_n: p.load_n,
         };
         sim.validate()
             .map_err(|e| err(format!("plant.{}", e.key), e.problem))?;

@@ -1,6 +1,7 @@
 //! Pure plant physics (SPEC section 2): arm, environment, force sensor, integrator.
 //!
-//! - [`surface`]: [`SurfaceConfig`], the smooth step `z_s(y)` of Eq. 17, generalized.
+//! - [`SurfaceConfig`] (from `tdyn-model`, shared with the controller's feedforward): the
+//!   smooth step `z_s(y)` of Eq. 17, generalized.
 //! - [`environment`]: [`EnvironmentConfig`], where the surface exists and how stiff it is.
 //! - [`sensor`]: [`SensorConfig`] and [`ForceSensor`] (bias plus reproducible Gaussian noise).
 //! - [`config`]: [`SimConfig`] (the `[plant]` table), [`StartConfig`], validation.
@@ -17,13 +18,12 @@ pub mod config;
 pub mod environment;
 pub mod sensor;
 pub mod sim;
-pub mod surface;
 
 pub use config::{MAX_OMEGA_STEP, SimConfig, StartConfig};
 pub use environment::EnvironmentConfig;
 pub use sensor::{ForceSensor, SensorConfig};
 pub use sim::{PlantRates, Sim};
-pub use surface::SurfaceConfig;
+pub use tdyn_model::surface::SurfaceConfig;
 
 /// An invalid configuration value.
 ///

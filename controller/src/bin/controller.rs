@@ -7,7 +7,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use clap::Parser;
-use tdyn_controller::config::read_scenario_text;
+use tdyn_controller::config::{parse_toml, read_scenario_text};
 use tdyn_controller::{RunError, RunOptions, Tick, Validated};
 use tdyn_protocol::BusConfig;
 
@@ -38,6 +38,9 @@ struct Args {
     /// Check the configuration and exit.
     #[arg(long)]
     check: bool,
+    /// Run even if the start-up stability check fails (studies only; never on real drives).
+    #[arg(long)]
+    allow_unstable: bool,
 }
 
 fn parse_tick(s: &str) -> Result<Tick, String> {
@@ -57,9 +60,11 @@ fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .init();
     let args = Args::parse();
-    let cfg = match read_scenario_text(args.scenario.as_deref())
-        .and_then(|(file, text)| Validated::from_text(&file, &text))
-    {
+    let cfg = match read_scenario_text(args.scenario.as_deref()).and_then(|(file, text)| {
+        let mut parsed: tdyn_controller::config::ControllerFile = parse_toml(&file, &text)?;
+        parsed.controller.allow_unstable |= args.allow_unstable;
+        Validated::new(&file, parsed)
+    }) {
         Ok(c) => c,
         Err(e) => {
             tracing::error!("{e}");

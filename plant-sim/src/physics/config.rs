@@ -54,6 +54,10 @@ pub struct SimConfig {
     /// Force-sensor model (`[plant.sensor]`, optional: ideal by default).
     #[serde(default)]
     pub sensor: SensorConfig,
+    /// Constant force the tool exerts on a static load, task axes \[N\] (the paper's force
+    /// disturbance `f_0`, Eq. 5): sensed, and felt by the arm as `-J^T f_0`. Default none.
+    #[serde(default)]
+    pub load_n: [f64; 2],
 }
 
 impl SimConfig {
@@ -67,6 +71,7 @@ impl SimConfig {
             environment: EnvironmentConfig::paper(),
             start: StartConfig::paper(),
             sensor: SensorConfig::default(),
+            load_n: [0.0; 2],
         }
     }
 
@@ -102,6 +107,8 @@ impl SimConfig {
             .validate()
             .map_err(|e| e.under("environment"))?;
         self.sensor.validate().map_err(|e| e.under("sensor"))?;
+        require_finite("load_n[0]", self.load_n[0])?;
+        require_finite("load_n[1]", self.load_n[1])?;
         arm.inverse_kinematics(self.start.tip_m, self.start.elbow)
             .map_err(|e| ConfigError::new("start.tip_m", e.to_string()))?;
         self.check_contact_resolution(&arm)

@@ -70,7 +70,9 @@ impl EnvironmentConfig {
         require_non_negative("stiffness_n_per_m", self.stiffness_n_per_m, "N/m")?;
         require_non_negative("damping_ns_per_m", self.damping_ns_per_m, "N s/m")?;
         require_non_negative("mass_kg", self.mass_kg, "kg")?;
-        self.surface.validate().map_err(|e| e.under("surface"))
+        self.surface
+            .validate()
+            .map_err(|e| ConfigError::new(e.key, e.problem).under("surface"))
     }
 
     /// Penetration `z - z_s(y)` \[m\] (negative) if the tip at `tip_m = [y, z]` is below the

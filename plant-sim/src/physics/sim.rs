@@ -33,6 +33,8 @@ pub struct Sim {
     tau_nm: JointVec<2>,
     steps: u64,
     diverged: bool,
+    /// Constant force the tool exerts on a static load [N] (the paper's `f_0`).
+    load_n: TaskVec<2>,
 }
 
 impl Sim {
@@ -56,6 +58,7 @@ impl Sim {
             tau_nm: JointVec::<2>::zeros(),
             steps: 0,
             diverged: false,
+            load_n: TaskVec::<2>::new(config.load_n[0], config.load_n[1]),
         })
     }
 
@@ -108,11 +111,19 @@ impl Sim {
         tau_nm: &JointVec<2>,
     ) -> PlantRates {
         let m = self.arm.mass_matrix(q_rad);
-        let rhs_free = tau_nm - self.arm.bias_forces(q_rad, qd_rad_s);
+        // A static load (paper's f_0) acts like contact: the arm feels -J^T f_0, the sensor f_0.
+        let load = self.load_n;
+        let rhs_free = if load == TaskVec::<2>::zeros() {
+            tau_nm - self.arm.bias_forces(q_rad, qd_rad_s)
+        } else {
+            tau_nm
+                - self.arm.bias_forces(q_rad, qd_rad_s)
+                - self.arm.jacobian(q_rad).transpose() * load
+        };
         // Solved only when needed: in contact the free accelerations are usually not.
         let free = || PlantRates {
             qdd_rad_s2: solve2(&m, &rhs_free),
-            f_n: TaskVec::<2>::zeros(),
+            f_n: load,
         };
         let tip_m = self.arm.forward_kinematics(q_rad);
         let Some(penetration_m) = self.environment.penetration_m(&tip_m) else {
@@ -142,7 +153,7 @@ impl Sim {
         if f_z_n < 0.0 {
             PlantRates {
                 qdd_rad_s2,
-                f_n: TaskVec::<2>::new(0.0, f_z_n),
+                f_n: TaskVec::<2>::new(0.0, f_z_n) + load,
             }
         } else {
             free()

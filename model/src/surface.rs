@@ -2,10 +2,21 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{ConfigError, require_finite};
+use crate::ParamsError;
+
+fn require_finite(key: &str, value: f64) -> Result<(), ParamsError> {
+    if value.is_finite() {
+        Ok(())
+    } else {
+        Err(ParamsError {
+            key: key.to_string(),
+            problem: format!("must be a finite number, got {value}"),
+        })
+    }
+}
 
 /// A flat surface at `base_z_m` with one smooth step down of `step_depth_m` between
-/// `step_start_y_m` and `step_end_y_m` (`[plant.environment.surface]`).
+/// `step_start_y_m` and `step_end_y_m` (`[plant.environment.surface]`, and the controller's geometry feedforward).
 ///
 /// ```text
 /// z_s(y) = base                                            y < start
@@ -41,20 +52,20 @@ impl SurfaceConfig {
     }
 
     /// Checks the values; keys in the error are relative to this table.
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    pub fn validate(&self) -> Result<(), ParamsError> {
         require_finite("base_z_m", self.base_z_m)?;
         require_finite("step_start_y_m", self.step_start_y_m)?;
         require_finite("step_end_y_m", self.step_end_y_m)?;
         require_finite("step_depth_m", self.step_depth_m)?;
         if self.step_start_y_m >= self.step_end_y_m {
-            return Err(ConfigError::new(
-                "step_end_y_m",
-                format!(
+            return Err(ParamsError {
+                key: "step_end_y_m".to_string(),
+                problem: format!(
                     "must be > step_start_y_m ({}), got {}; the step needs a positive width \
                      (set step_depth_m = 0 for a flat surface)",
                     self.step_start_y_m, self.step_end_y_m
                 ),
-            ));
+            });
         }
         Ok(())
     }
@@ -83,6 +94,18 @@ impl SurfaceConfig {
         } else {
             let width_m = self.step_end_y_m - self.step_start_y_m;
             -0.5 * self.step_depth_m * self.phase_rad(y_m).cos() * core::f64::consts::PI / width_m
+        }
+    }
+}
+
+impl SurfaceConfig {
+    /// Surface curvature `d^2 z_s/dy^2` [1/m] (for the feedforward's acceleration).
+    pub fn curvature(&self, y_m: f64) -> f64 {
+        if y_m < self.step_start_y_m || y_m > self.step_end_y_m {
+            0.0
+        } else {
+            let k = core::f64::consts::PI / (self.step_end_y_m - self.step_start_y_m);
+            0.5 * self.step_depth_m * self.phase_rad(y_m).sin() * k * k
         }
     }
 }
@@ -153,5 +176,20 @@ mod tests {
         assert_eq!(err.key, "step_end_y_m");
         s.step_end_y_m = f64::NAN;
         assert!(s.validate().unwrap_err().problem.contains("finite"));
+    }
+
+    #[test]
+    fn curvature_is_the_derivative_of_slope() {
+        let s = SurfaceConfig::paper();
+        let h = 1e-6;
+        for y in [2.3, 2.45, 2.6, 2.7] {
+            let fd = (s.slope(y + h) - s.slope(y - h)) / (2.0 * h);
+            assert!(
+                (fd - s.curvature(y)).abs() < 1e-5,
+                "y = {y}: {fd} vs {}",
+                s.curvature(y)
+            );
+        }
+        assert_eq!(s.curvature(2.0), 0.0);
     }
 }
