@@ -188,6 +188,9 @@ pub fn run(cfg: &Validated, opts: &RunOptions) -> Result<RunRecord, RunError> {
         cfg.raw.watchdog.recover_cycles,
     );
     let mut cond = TorqueConditioner::<2>::new(cfg.tau_max_nm, cfg.tau_step_max_nm);
+    // Start the rate limit from what the plant applies now: taking over a running arm (after
+    // a controller restart) must not make the torque jump.
+    cond.seed([first.tau_applied_nm[0], first.tau_applied_nm[1]]);
     let mut blend: Option<Blend<2>> = None;
     let period_s = cfg.raw.period_s;
     let period_ns = cfg.period_ns;
@@ -195,6 +198,7 @@ pub fn run(cfg: &Validated, opts: &RunOptions) -> Result<RunRecord, RunError> {
     let status_every = cfg.raw.status_every_cycles;
 
     let mut good_state = first;
+    let mut newest_state = first;
     let mut good_force = ForceSensor {
         axes: 2,
         ..ForceSensor::default()
@@ -265,6 +269,7 @@ pub fn run(cfg: &Validated, opts: &RunOptions) -> Result<RunRecord, RunError> {
         let mut fault: Option<SafeReason> = None;
         let mut state_ok = false;
         if let Some(s) = new_state {
+            newest_state = s;
             if s.seq <= last_state_seq && cycle > 0 {
                 fault = Some(SafeReason::SeqBackwards);
                 let _ = events.push(Event {
@@ -402,11 +407,13 @@ pub fn run(cfg: &Validated, opts: &RunOptions) -> Result<RunRecord, RunError> {
         seen_flags |= flags;
 
         // 4. Publish.
+        // The torque answers the newest state received, valid or not (when it was not, the
+        // answer is the safe torque): a lockstep plant waits for exactly that.
         let mut cmd = JointTorque {
             seq: cycle,
             stamp_ns: monotonic_ns(),
-            answers_seq: good_state.seq,
-            answers_stamp_ns: good_state.stamp_ns,
+            answers_seq: newest_state.seq,
+            answers_stamp_ns: newest_state.stamp_ns,
             dof: 2,
             mode: decision.mode as u32,
             flags,
@@ -486,8 +493,8 @@ pub fn run(cfg: &Validated, opts: &RunOptions) -> Result<RunRecord, RunError> {
     let mut stop_cmd = JointTorque {
         seq: cycle,
         stamp_ns: monotonic_ns(),
-        answers_seq: good_state.seq,
-        answers_stamp_ns: good_state.stamp_ns,
+        answers_seq: newest_state.seq,
+        answers_stamp_ns: newest_state.stamp_ns,
         dof: 2,
         mode: ControllerMode::Stopped as u32,
         ..JointTorque::default()

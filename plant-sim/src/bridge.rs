@@ -300,6 +300,7 @@ pub fn run<B: Backend>(backend: &mut B, opts: &RunnerOptions) -> Result<PlantSum
     let mut status_seq = 0u64;
     let start_ns = monotonic_ns();
     let mut stopping = false;
+    let mut tau_applied = [0.0; MAX_DOF];
 
     while !stopping
         && !opts.stop.load(Ordering::Relaxed)
@@ -327,6 +328,7 @@ pub fn run<B: Backend>(backend: &mut B, opts: &RunnerOptions) -> Result<PlantSum
             dof: dof as u32,
             q_rad: reading.q_rad,
             qd_rad_s: reading.qd_rad_s,
+            tau_applied_nm: tau_applied,
             status: flags,
             ..JointState::default()
         };
@@ -403,6 +405,7 @@ pub fn run<B: Backend>(backend: &mut B, opts: &RunnerOptions) -> Result<PlantSum
         let tau = keeper.decide(newest, &reading.qd_rad_s, &events, cycle);
         // 3. Let one period pass with it.
         backend.apply(&tau);
+        tau_applied = tau;
         cycle += 1;
         if cycle % opts.status_every_cycles == 0 {
             let status = status(

@@ -98,7 +98,7 @@ impl Bus {
                 node: node_name.to_string(),
                 reason: match format!("{e:?}").as_str() {
                     "InsufficientPermissions" => format!(
-                        "no permission on {}: another user owns this robot's iceoryx2 files; run every tdyn process of one robot under the same account (see deploy/README.md)",
+                        "no permission on {}: another user owns this robot's iceoryx2 files; run every tdyn process of one robot under the same account (see deploy/systemd/README.md)",
                         cfg.root
                     ),
                     other => format!("{other}; check that {} is writable and /dev/shm is mounted", cfg.root),
@@ -256,7 +256,7 @@ fn explain_pubsub(e: &PublishSubscribeOpenOrCreateError) -> String {
         ),
         PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(O::InsufficientPermissions)
         | PublishSubscribeOpenOrCreateError::PublishSubscribeCreateError(C::InsufficientPermissions) => {
-            "the service belongs to another user; run every tdyn process of one robot under the same account (see deploy/README.md)".to_string()
+            "the service belongs to another user; run every tdyn process of one robot under the same account (see deploy/systemd/README.md)".to_string()
         }
         PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
             O::IncompatibleOverflowBehavior

@@ -99,6 +99,9 @@ pub struct JointState {
     pub q_rad: [f64; MAX_DOF],
     /// Joint velocities [rad/s].
     pub qd_rad_s: [f64; MAX_DOF],
+    /// Torque the plant applied over the last period [N m] (a new controller starts its
+    /// rate limit from it, so taking over never makes the torque jump).
+    pub tau_applied_nm: [f64; MAX_DOF],
     /// [`plant_flags`] bits.
     pub status: u32,
     /// Keeps the layout explicit (no implicit padding).

@@ -39,6 +39,9 @@ pub struct RunArgs {
     /// Print no progress line.
     #[arg(long)]
     pub quiet: bool,
+    /// iceoryx2 root for both processes (set by `tdyn bench`; default `$TDYN_IOX_ROOT`).
+    #[arg(skip)]
+    pub iox_root: Option<String>,
 }
 
 /// What a finished run produced.
@@ -127,7 +130,10 @@ pub fn run(args: &RunArgs, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
         .prefix
         .clone()
         .unwrap_or_else(|| format!("tdyn-run-{}", std::process::id()));
-    let bus_cfg = BusConfig::new(&prefix)?;
+    let bus_cfg = match &args.iox_root {
+        Some(root) => BusConfig::with_root(&prefix, root)?,
+        None => BusConfig::new(&prefix)?,
+    };
 
     let plant_bin = sibling_binary("plant-sim")?;
     let ctrl_bin = sibling_binary("controller")?;
@@ -138,7 +144,13 @@ pub fn run(args: &RunArgs, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
         tick.name(),
         out_dir.display()
     );
-    let mut plant_child = Command::new(&plant_bin)
+    let mut plant_cmd = Command::new(&plant_bin);
+    let mut ctrl_cmd = Command::new(&ctrl_bin);
+    if let Some(root) = &args.iox_root {
+        plant_cmd.env("TDYN_IOX_ROOT", root);
+        ctrl_cmd.env("TDYN_IOX_ROOT", root);
+    }
+    let mut plant_child = plant_cmd
         .arg("--scenario")
         .arg(&scenario_path)
         .args(["--prefix", &prefix, "--clock", clock.name()])
@@ -147,7 +159,7 @@ pub fn run(args: &RunArgs, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
         .stdin(Stdio::null())
         .spawn()
         .with_context(|| format!("cannot start {}", plant_bin.display()))?;
-    let ctrl_child = Command::new(&ctrl_bin)
+    let ctrl_child = ctrl_cmd
         .arg("--scenario")
         .arg(&scenario_path)
         .args(["--prefix", &prefix, "--tick", tick.name()])
