@@ -440,7 +440,7 @@ impl Validated {
         c.model
             .validate()
             .map_err(|pe| e(&format!("controller.model.{}", pe.key), pe.problem.clone()))?;
-        let model = TwoLinkPlanar::new(c.model.clone())
+        let model = TwoLinkPlanar::new(c.model)
             .map_err(|pe| e(&format!("controller.model.{}", pe.key), pe.problem.clone()))?;
         for name in c.axes.keys() {
             if !PLANAR2_AXES.contains(&name.as_str()) {

@@ -134,7 +134,7 @@ pub struct Supervisor {
     last_reason: Option<SafeReason>,
     safe_entries: u64,
     safe_cycles: u64,
-    stale_cycle_count: u64,
+    stale_cycles_total: u64,
 }
 
 impl Supervisor {
@@ -150,7 +150,7 @@ impl Supervisor {
             last_reason: None,
             safe_entries: 0,
             safe_cycles: 0,
-            stale_cycle_count: 0,
+            stale_cycles_total: 0,
         }
     }
 
@@ -174,7 +174,7 @@ impl Supervisor {
             self.cycles_without_force + 1
         };
         if !new_state {
-            self.stale_cycle_count += 1;
+            self.stale_cycles_total += 1;
         }
         let problem = fault.or(
             if stale_now || self.cycles_without_state >= self.stale_cycles {
@@ -235,8 +235,8 @@ impl Supervisor {
         self.safe_cycles
     }
     /// Cycles that ran without a new joint state.
-    pub fn stale_cycles(&self) -> u64 {
-        self.stale_cycle_count
+    pub fn stale_cycles_total(&self) -> u64 {
+        self.stale_cycles_total
     }
 }
 

@@ -182,7 +182,7 @@ pub fn run(cfg: &Validated, opts: &RunOptions) -> Result<RunRecord, RunError> {
         qd_rad_s: cfg.qd_limit_rad_s,
         f_n: cfg.f_limit_n,
     };
-    let mut law = TargetDynamicsLaw::new(cfg.model.clone(), cfg.law.clone());
+    let mut law = TargetDynamicsLaw::new(cfg.model, cfg.law.clone());
     let mut sup = Supervisor::new(
         cfg.raw.watchdog.stale_cycles,
         cfg.raw.watchdog.recover_cycles,
@@ -457,7 +457,7 @@ pub fn run(cfg: &Validated, opts: &RunOptions) -> Result<RunRecord, RunError> {
             rows_dropped += 1;
         }
         cycle += 1;
-        if cycle % status_every == 0 {
+        if cycle.is_multiple_of(status_every) {
             let c = cond.counters();
             let status = ControllerStatus {
                 seq: status_seq,
@@ -466,7 +466,7 @@ pub fn run(cfg: &Validated, opts: &RunOptions) -> Result<RunRecord, RunError> {
                 cycles: cycle,
                 deadline_misses: misses,
                 max_consecutive_misses: max_consecutive,
-                stale_cycles: sup.stale_cycles(),
+                stale_cycles: sup.stale_cycles_total(),
                 safe_cycles: sup.safe_cycles(),
                 safe_entries: sup.safe_entries(),
                 safe_reason: sup.last_reason().map_or(0, |r| r as u32),
@@ -508,7 +508,7 @@ pub fn run(cfg: &Validated, opts: &RunOptions) -> Result<RunRecord, RunError> {
         cycles: cycle,
         deadline_misses: misses,
         max_consecutive_misses: max_consecutive,
-        stale_cycles: sup.stale_cycles(),
+        stale_cycles: sup.stale_cycles_total(),
         skipped_states,
         safe_entries: sup.safe_entries(),
         safe_cycles: sup.safe_cycles(),
@@ -531,7 +531,7 @@ pub fn run(cfg: &Validated, opts: &RunOptions) -> Result<RunRecord, RunError> {
         cycles: cycle,
         deadline_misses: misses,
         max_consecutive_misses: max_consecutive,
-        stale_cycles: sup.stale_cycles(),
+        stale_cycles: sup.stale_cycles_total(),
         safe_cycles: sup.safe_cycles(),
         safe_entries: sup.safe_entries(),
         safe_reason: sup.last_reason().map_or(0, |r| r as u32),

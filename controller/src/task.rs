@@ -467,7 +467,7 @@ mod tests {
         assert!((mid.xd_m_s[0] - 15.0 / 8.0 * 0.9 / 3.0).abs() < 1e-12);
         let end = task.at(4.0);
         assert!((end.x_m[0] - 2.95).abs() < 1e-12 && end.xd_m_s[0] == 0.0);
-        assert_eq!(task.at(3.999_999).xdd_m_s2[0].abs() < 1e-4, true);
+        assert!(task.at(3.999_999).xdd_m_s2[0].abs() < 1e-4);
         assert_eq!(task.at(6.0).f_n, [0.0, 0.0]);
         assert_eq!(task.at(0.0).f_n, [0.0, -100.0]);
         assert!((task.at(6.0).x_m[1] - 0.05).abs() < 1e-15);

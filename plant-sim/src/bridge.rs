@@ -149,18 +149,18 @@ impl TorqueKeeper {
         cycle: u64,
     ) -> [f64; MAX_DOF] {
         let mut fresh = None;
-        if let Some(t) = newest {
-            if self.last_seq != Some(t.seq) {
-                if self.valid(&t) {
-                    fresh = Some(t);
-                } else {
-                    self.rejected += 1;
-                    let _ = events.push(Event {
-                        kind: EV_REJECTED,
-                        code: 0,
-                        cycle,
-                    });
-                }
+        if let Some(t) = newest
+            && self.last_seq != Some(t.seq)
+        {
+            if self.valid(&t) {
+                fresh = Some(t);
+            } else {
+                self.rejected += 1;
+                let _ = events.push(Event {
+                    kind: EV_REJECTED,
+                    code: 0,
+                    cycle,
+                });
             }
         }
         match fresh {
@@ -407,7 +407,7 @@ pub fn run<B: Backend>(backend: &mut B, opts: &RunnerOptions) -> Result<PlantSum
         backend.apply(&tau);
         tau_applied = tau;
         cycle += 1;
-        if cycle % opts.status_every_cycles == 0 {
+        if cycle.is_multiple_of(opts.status_every_cycles) {
             let status = status(
                 &keeper,
                 base_flags | keeper.flags(),

@@ -150,7 +150,7 @@ impl ValidatedPlant {
         let sim = SimConfig {
             period_s: p.period_s,
             substeps: p.substeps,
-            arm: p.arm.clone(),
+            arm: p.arm,
             environment: p.environment,
             start: p.start,
             sensor: p.sensor,

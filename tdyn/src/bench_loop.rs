@@ -19,7 +19,13 @@ pub fn scenario_text(duration_s: u64, priority: i32) -> String {
         1,
     );
     let two_cpus = std::thread::available_parallelism().map_or(1, |n| n.get()) >= 2;
-    let pin = |cpu: usize| if two_cpus { format!("cpu = {cpu}\n") } else { String::new() };
+    let pin = |cpu: usize| {
+        if two_cpus {
+            format!("cpu = {cpu}\n")
+        } else {
+            String::new()
+        }
+    };
     format!(
         "{base}\n[controller.rt]   # added by tdyn bench\npriority = {priority}\nlock_memory = true\nprefault_stack_kib = 256\n{}\n[plant.rt]        # added by tdyn bench\npriority = {priority}\nlock_memory = true\nprefault_stack_kib = 256\n{}",
         pin(1),
@@ -47,7 +53,12 @@ pub fn run_real_loop(req: &LoopRequest, stop: Arc<AtomicBool>) -> Result<LoopFig
         compute: c.compute,
         slack: c.slack,
         sample_age: c.sample_age,
-        end_to_end: outcome.summary.plant.as_ref().map(|p| p.end_to_end).unwrap_or_default(),
+        end_to_end: outcome
+            .summary
+            .plant
+            .as_ref()
+            .map(|p| p.end_to_end)
+            .unwrap_or_default(),
         cycles: c.cycles,
         deadline_misses: c.deadline_misses,
         max_consecutive_misses: c.max_consecutive_misses,

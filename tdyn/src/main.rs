@@ -2,11 +2,19 @@
 //! subcommand, map the error to an exit code (2 for bad input, 1 otherwise).
 //!
 //! - `tdyn run`: controller and simulated plant side by side on a scenario ([`run`]).
+//! - `tdyn analyze` / `tdyn design`: stability analysis and pole placement of `H(s)`.
+//! - `tdyn bench`: loop latency next to cyclictest, and the transport alone ([`bench`]).
+//! - `tdyn status`: the latest controller and plant status of a running robot.
 
+mod analyze;
+mod bench;
+mod bench_loop;
+mod design;
 mod plots;
 mod report;
 mod run;
 mod scenario;
+mod status;
 
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -28,6 +36,22 @@ enum Cmd {
     /// Start plant-sim and controller as two processes on a scenario, show progress, then
     /// print the result table and write run.csv, summary.json, force.png, trajectory.png.
     Run(run::RunArgs),
+    /// Analyse every axis of a controller config against an environment (paper Secs. 3-4):
+    /// free and contact roots, sampled poles, tracking mode, sensitivities, the stiffest
+    /// stable environment; --json for one JSON object, --plots DIR for Bode and step PNGs.
+    Analyze(analyze::AnalyzeArgs),
+    /// Design a compensator H(s) by pole placement (paper Sec. 4, Eq. 16) for given gains,
+    /// environment, tracking mode, orders and contact roots; prints the check and the
+    /// [controller.axes.<name>] TOML snippet (--json for machines).
+    Design(design::DesignArgs),
+    /// Loop latency and jitter of the real 1 kHz loop next to cyclictest, the transport
+    /// alone (iceoryx2 vs Unix socket vs UDP), machine facts; optionally under stress-ng load.
+    Bench(bench::BenchArgs),
+    /// Internal: the echo side of `tdyn bench`'s transport round trips.
+    #[command(name = bench::ECHO_SUBCOMMAND, hide = true)]
+    BenchEcho(bench::EchoArgs),
+    /// Print the latest controller and plant status of a running robot (--watch to follow).
+    Status(status::StatusArgs),
 }
 
 /// Input the user must fix (exit code 2).
@@ -58,6 +82,16 @@ fn main() -> ExitCode {
                 d = outcome.out_dir.display()
             );
         }),
+        Cmd::Analyze(args) => analyze::run(&args).map(|text| print!("{text}")),
+        Cmd::Design(args) => design::run(&args).map(|text| print!("{text}")),
+        Cmd::Bench(args) => {
+            let stop = stop.clone();
+            bench::run(&args, &mut |req: &bench::LoopRequest| {
+                bench_loop::run_real_loop(req, stop.clone())
+            })
+        }
+        Cmd::BenchEcho(args) => bench::echo_main(args),
+        Cmd::Status(args) => status::run(&args, &stop),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

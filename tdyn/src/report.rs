@@ -76,6 +76,8 @@ pub struct PhysicsFigures {
     pub final_z_m: f64,
     /// Desired height at the end [m].
     pub final_z_d_m: f64,
+    /// Tip position error |x_d - x| at the end [m] (both axes).
+    pub final_position_error_m: f64,
 }
 
 /// Times that split the paper task into phases (from the scenario's task).
@@ -96,9 +98,20 @@ pub fn physics_figures(record: &RunRecord, env: &EnvironmentConfig, ph: &Phases)
     let Some(last) = rows.last() else { return fig };
     fig.final_z_m = last.x_m[1];
     fig.final_z_d_m = last.x_d_m[1];
-    let contact = rows.iter().find(|r| r.f_n[1] < 0.0).map(|r| r.t_s);
+    fig.final_position_error_m =
+        ((last.x_d_m[0] - last.x_m[0]).powi(2) + (last.x_d_m[1] - last.x_m[1]).powi(2)).sqrt();
+    // Contact: a pushing force while the tip is at or below the surface (a static load alone
+    // also gives a force, but not there).
+    let contact = rows
+        .iter()
+        .find(|r| {
+            r.f_n[1] < 0.0 && surface_height(env, r.x_m[0]).is_some_and(|zs| r.x_m[1] <= zs + 1e-6)
+        })
+        .map(|r| r.t_s);
     fig.contact_s = contact;
-    let fd = ph.f_contact_n.abs().max(1e-9);
+    // Relative errors only mean something against a real force setpoint.
+    let fd = ph.f_contact_n.abs();
+    let rel = |e: f64| (fd > 1.0).then_some(e / fd);
     let s = &env.surface;
     let err = |r: &tdyn_controller::RecordRow| (r.f_n[1] - r.f_d_n[1]).abs();
     let max_of = |it: &mut dyn Iterator<Item = f64>| {
@@ -119,7 +132,7 @@ pub fn physics_figures(record: &RunRecord, env: &EnvironmentConfig, ph: &Phases)
                 .map(err),
         );
         fig.settled_error_before_n = before;
-        fig.settled_error_before_rel = before.map(|e| e / fd);
+        fig.settled_error_before_rel = before.and_then(rel);
         let on_slope = max_of(
             &mut rows
                 .iter()
@@ -131,7 +144,7 @@ pub fn physics_figures(record: &RunRecord, env: &EnvironmentConfig, ph: &Phases)
                 .map(err),
         );
         fig.slope_worst_error_n = on_slope;
-        fig.slope_worst_error_rel = on_slope.map(|e| e / fd);
+        fig.slope_worst_error_rel = on_slope.and_then(rel);
         let left_slope = rows
             .iter()
             .find(|r| r.x_m[0] > s.step_end_y_m)
@@ -144,7 +157,7 @@ pub fn physics_figures(record: &RunRecord, env: &EnvironmentConfig, ph: &Phases)
                     .map(err),
             );
             fig.settled_error_after_n = after;
-            fig.settled_error_after_rel = after.map(|e| e / fd);
+            fig.settled_error_after_rel = after.and_then(rel);
         }
     }
     fig.force_after_liftoff_n = max_of(

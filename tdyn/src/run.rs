@@ -272,6 +272,14 @@ fn phases_of(ctrl: &Validated) -> Phases {
     let sp0 = ctrl.task.at(0.0);
     // The lift-off is the last change of the force setpoint.
     let end = ctrl.task.settled_after_s();
+    if (ctrl.task.at(end).f_n[1] - sp0.f_n[1]).abs() < 1e-9 {
+        // The force setpoint never changes: no lift-off phase.
+        return Phases {
+            f_contact_n: sp0.f_n[1],
+            liftoff_start_s: f64::INFINITY,
+            liftoff_end_s: 0.0,
+        };
+    }
     let mut start = end;
     let step = ctrl.raw.period_s;
     let f_end = ctrl.task.at(end).f_n[1];

@@ -1,0 +1,992 @@
+//! `tdyn analyze`: every axis of a controller config against an environment `E(s)` (paper
+//! Secs. 3-4): free and contact roots (Eq. 10), the sampled loop's poles, the tracking mode
+//! (Theorem 3.1, Fact 3.1), the four sensitivities (Eq. 9) and the stiffest stable
+//! environment; as text, as one JSON object (`--json`), and as PNG plots (`--plots`).
+//!
+//! The mathematics is `tdyn_analysis`'s; this module reads files, picks the environment,
+//! formats and draws.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, anyhow};
+use clap::Args;
+use plotters::prelude::*;
+use serde::{Deserialize, Serialize};
+use tdyn_analysis::contact::KE_SEARCH_MAX;
+use tdyn_analysis::{
+    AxisReport, AxisSpec, ContactLoop, Discretization, Environment, Report, SensitivitySummary,
+    StepInput, StepResponse, Tracking, TransferFunction, analyze_axis, bode,
+};
+use tdyn_controller::config::{ControllerConfig, parse_toml, read_scenario_text};
+use tdyn_plant_sim::physics::EnvironmentConfig;
+
+use crate::BadInput;
+use crate::plots::register_font;
+
+/// Arguments of `tdyn analyze`.
+#[derive(Debug, Args, Clone)]
+pub struct AnalyzeArgs {
+    /// TOML file with a [controller] table (a scenario file will do; its other tables are
+    /// ignored). Default: the [controller] of --scenario if it has one, else the built-in
+    /// paper scenario.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Scenario file whose [plant.environment] gives E(s) = M_E s^2 + C_E s + K_E. Default:
+    /// the config file's [plant.environment], else its [controller.expected_environment].
+    #[arg(long, value_name = "FILE")]
+    pub scenario: Option<PathBuf>,
+    /// Environment stiffness K_E [N/m] (overrides the file's).
+    #[arg(long, value_name = "N/m", allow_negative_numbers = true)]
+    pub ke: Option<f64>,
+    /// Environment damping C_E [N s/m] (overrides the file's).
+    #[arg(long, value_name = "Ns/m", allow_negative_numbers = true)]
+    pub ce: Option<f64>,
+    /// Environment mass M_E [kg] (overrides the file's).
+    #[arg(long, value_name = "kg", allow_negative_numbers = true)]
+    pub me: Option<f64>,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+    /// Write bode_<axis>.png and step_<axis>.png for every axis with H != 0 into DIR.
+    #[arg(long, value_name = "DIR")]
+    pub plots: Option<PathBuf>,
+}
+
+/// The desired-force step of the contact step plot [N]: the paper's 100 N press (pushing down
+/// is negative, SPEC's force convention).
+const STEP_FORCE_N: f64 = -100.0;
+
+/// Frequency range of the Bode plots [rad/s].
+const BODE_RANGE_RAD_S: (f64, f64) = (0.1, 1e4);
+
+/// The parts of a TOML file `tdyn analyze` reads; every other table is ignored.
+#[derive(Debug, Deserialize)]
+struct ControllerPart {
+    controller: Option<ControllerConfig>,
+}
+
+#[derive(Debug, Deserialize)]
+struct EnvironmentPart {
+    plant: Option<PlantPart>,
+}
+
+#[derive(Debug, Deserialize)]
+struct PlantPart {
+    environment: Option<EnvironmentConfig>,
+}
+
+/// One axis: what was analysed and what came out.
+#[derive(Debug, Clone)]
+pub struct AxisAnalysis {
+    /// Axis name as in the config.
+    pub name: String,
+    /// Gains and compensator.
+    pub spec: AxisSpec,
+    /// The library's report.
+    pub report: AxisReport,
+}
+
+/// Everything `tdyn analyze` found.
+#[derive(Debug, Clone)]
+pub struct Analysis {
+    /// Where the controller came from.
+    pub controller_source: String,
+    /// Where the environment came from (and which flags overrode it).
+    pub environment_source: String,
+    /// The environment used.
+    pub env: Environment,
+    /// Control period [s].
+    pub period_s: f64,
+    /// Discretization of `H`.
+    pub discretization: Discretization,
+    /// Per axis, in config order.
+    pub axes: Vec<AxisAnalysis>,
+}
+
+/// The `--json` object: the issue's `{"axes": {...}}` plus context keys.
+#[derive(Debug, Serialize)]
+struct JsonOut {
+    #[serde(flatten)]
+    report: Report,
+    environment: Environment,
+    environment_source: String,
+    controller_source: String,
+    period_s: f64,
+    discretization: Discretization,
+    /// Every axis stable in free motion, in contact and sampled.
+    stable: bool,
+}
+
+/// Runs `tdyn analyze`; returns what to print on stdout.
+pub fn run(args: &AnalyzeArgs) -> Result<String> {
+    let analysis = analyze(args)?;
+    let mut out = if args.json {
+        let report = Report {
+            axes: analysis
+                .axes
+                .iter()
+                .map(|a| (a.name.clone(), a.report.clone()))
+                .collect::<BTreeMap<_, _>>(),
+        };
+        let json = JsonOut {
+            report,
+            environment: analysis.env,
+            environment_source: analysis.environment_source.clone(),
+            controller_source: analysis.controller_source.clone(),
+            period_s: analysis.period_s,
+            discretization: analysis.discretization,
+            stable: all_stable(&analysis),
+        };
+        serde_json::to_string_pretty(&json)? + "\n"
+    } else {
+        human(&analysis)
+    };
+    if let Some(dir) = &args.plots {
+        let written = write_plots(&analysis, dir)?;
+        // Keep stdout one JSON object with --json; the file list goes to stderr then.
+        let list = if written.is_empty() {
+            "plots: no axis has H != 0, nothing to plot".to_string()
+        } else {
+            format!(
+                "plots: {}",
+                written
+                    .iter()
+                    .map(|p| p.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
+        };
+        if args.json {
+            eprintln!("{list}");
+        } else {
+            out.push_str(&list);
+            out.push('\n');
+        }
+    }
+    Ok(out)
+}
+
+/// Reads the files, picks the environment and analyses every axis.
+pub fn analyze(args: &AnalyzeArgs) -> Result<Analysis> {
+    let scenario = match &args.scenario {
+        Some(p) => Some(read(Some(p))?),
+        None => None,
+    };
+    // The controller: --config, else --scenario's [controller], else the built-in paper.
+    let (controller_source, controller_text, controller) = match &args.config {
+        Some(p) => {
+            let (file, text) = read(Some(p))?;
+            let c = controller_of(&file, &text)?.ok_or_else(|| {
+                BadInput(format!(
+                    "{file}: no [controller] table: give a file with [controller] and \
+                     [controller.axes.<name>] tables (a scenario file will do)"
+                ))
+            })?;
+            (file, text, c)
+        }
+        None => {
+            let from_scenario = match &scenario {
+                Some((file, text)) => {
+                    controller_of(file, text)?.map(|c| (file.clone(), text.clone(), c))
+                }
+                None => None,
+            };
+            match from_scenario {
+                Some(found) => found,
+                None => {
+                    let (file, text) = read(None)?;
+                    let c = controller_of(&file, &text)?
+                        .ok_or_else(|| anyhow!("the built-in scenario has no [controller]"))?;
+                    (file, text, c)
+                }
+            }
+        }
+    };
+    let (env, environment_source) = environment(
+        args,
+        scenario.as_ref(),
+        &controller_source,
+        &controller_text,
+        &controller,
+    )?;
+    if controller.axes.is_empty() {
+        return Err(BadInput(format!(
+            "{controller_source}: [controller.axes] is empty: give at least one \
+             [controller.axes.<name>] table with kp_per_s2, kv_per_s, h_num, h_den"
+        ))
+        .into());
+    }
+    let mut axes = Vec::new();
+    for (name, a) in &controller.axes {
+        let spec = AxisSpec::new(a.kp_per_s2, a.kv_per_s, &a.h_num, &a.h_den);
+        let report = analyze_axis(&spec, &env, controller.period_s, controller.discretization)
+            .map_err(|e| {
+                BadInput(format!(
+                    "{controller_source}: controller.axes.{name} (period_s = {}): {e}",
+                    controller.period_s
+                ))
+            })?;
+        axes.push(AxisAnalysis {
+            name: name.clone(),
+            spec,
+            report,
+        });
+    }
+    Ok(Analysis {
+        controller_source,
+        environment_source,
+        env,
+        period_s: controller.period_s,
+        discretization: controller.discretization,
+        axes,
+    })
+}
+
+fn read(path: Option<&Path>) -> Result<(String, String)> {
+    read_scenario_text(path).map_err(|e| BadInput(e.to_string()).into())
+}
+
+/// The `[controller]` table of `text`, if any.
+fn controller_of(file: &str, text: &str) -> Result<Option<ControllerConfig>> {
+    let part: ControllerPart = parse_toml(file, text).map_err(|e| {
+        BadInput(format!(
+            "{} (in the [controller] table): {}",
+            e.file, e.message
+        ))
+    })?;
+    Ok(part.controller)
+}
+
+/// The `[plant.environment]` table of `text`, if any, validated as the plant would.
+fn plant_environment_of(file: &str, text: &str) -> Result<Option<Environment>> {
+    let part: EnvironmentPart = parse_toml(file, text).map_err(|e| {
+        BadInput(format!(
+            "{} (in the [plant.environment] table): {}",
+            e.file, e.message
+        ))
+    })?;
+    let Some(env) = part.plant.and_then(|p| p.environment) else {
+        return Ok(None);
+    };
+    env.validate()
+        .map_err(|e| BadInput(format!("{file}: plant.environment.{e}")))?;
+    Ok(Some(Environment {
+        me_kg: env.mass_kg,
+        ce_ns_per_m: env.damping_ns_per_m,
+        ke_n_per_m: env.stiffness_n_per_m,
+    }))
+}
+
+/// `E(s)`: --scenario's `[plant.environment]`, else the config file's, else its
+/// `[controller.expected_environment]`; then the flags.
+fn environment(
+    args: &AnalyzeArgs,
+    scenario: Option<&(String, String)>,
+    controller_source: &str,
+    controller_text: &str,
+    controller: &ControllerConfig,
+) -> Result<(Environment, String)> {
+    let all_flags = args.ke.is_some() && args.ce.is_some() && args.me.is_some();
+    let (mut env, mut source) = match scenario {
+        Some((file, text)) => match plant_environment_of(file, text)? {
+            Some(env) => (env, format!("{file} [plant.environment]")),
+            None if all_flags => (Environment::default(), String::new()),
+            None => {
+                return Err(BadInput(format!(
+                    "{file}: no [plant.environment] table: give a scenario file with one \
+                     (stiffness_n_per_m, damping_ns_per_m, mass_kg, ...), or all of --ke, \
+                     --ce and --me"
+                ))
+                .into());
+            }
+        },
+        None => match plant_environment_of(controller_source, controller_text)? {
+            Some(env) => (env, format!("{controller_source} [plant.environment]")),
+            None => {
+                let e = &controller.expected_environment;
+                (
+                    Environment {
+                        me_kg: e.mass_kg,
+                        ce_ns_per_m: e.damping_ns_per_m,
+                        ke_n_per_m: e.stiffness_n_per_m,
+                    },
+                    format!("{controller_source} [controller.expected_environment]"),
+                )
+            }
+        },
+    };
+    let mut flags = Vec::new();
+    for (flag, value, slot) in [
+        ("--ke", args.ke, &mut env.ke_n_per_m),
+        ("--ce", args.ce, &mut env.ce_ns_per_m),
+        ("--me", args.me, &mut env.me_kg),
+    ] {
+        if let Some(v) = value {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(BadInput(format!(
+                    "{flag} {v}: the environment must be a finite number >= 0 (the paper's \
+                     environment is passive)"
+                ))
+                .into());
+            }
+            *slot = v;
+            flags.push(flag);
+        }
+    }
+    if !flags.is_empty() {
+        source = if all_flags {
+            "flags --ke --ce --me".to_string()
+        } else {
+            format!("{source}, overridden by {}", flags.join(" "))
+        };
+    }
+    Ok((env, source))
+}
+
+fn all_stable(a: &Analysis) -> bool {
+    a.axes
+        .iter()
+        .all(|x| x.report.stable_free && x.report.stable_continuous && x.report.stable_discrete)
+}
+
+// ---------------------------------------------------------------------------------------
+// Text
+
+/// A number for people: 6 significant digits, exponent form outside 1e-3..1e5, no trailing
+/// zeros.
+pub(crate) fn num(x: f64) -> String {
+    num_sig(x, 6)
+}
+
+/// [`num`] with `sig` significant digits.
+pub(crate) fn num_sig(x: f64, sig: usize) -> String {
+    let sig = sig.max(1);
+    if x == 0.0 {
+        return "0".to_string();
+    }
+    if !x.is_finite() {
+        return x.to_string();
+    }
+    let a = x.abs();
+    if !(1e-3..1e5).contains(&a) {
+        let s = format!("{x:.prec$e}", prec = sig - 1);
+        let (mantissa, exp) = s.split_once('e').unwrap_or((&s, "0"));
+        return format!("{}e{exp}", trim_zeros(mantissa));
+    }
+    let decimals = (sig as i32 - 1 - a.log10().floor() as i32).max(0) as usize;
+    trim_zeros(&format!("{x:.decimals$}")).to_string()
+}
+
+/// An axis tick: [`num`], with the rounding noise of a tick at zero (`2.8e-17`) shown as 0.
+fn tick(v: f64) -> String {
+    if v.abs() < 1e-10 {
+        "0".to_string()
+    } else {
+        num(v)
+    }
+}
+
+fn trim_zeros(s: &str) -> &str {
+    if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.')
+    } else {
+        s
+    }
+}
+
+/// Roots as `a, b ± cj, ...`, conjugate pairs folded, slowest (closest to the imaginary
+/// axis) first; `extra` appends a note per root or pair.
+pub(crate) fn roots_text(roots: &[[f64; 2]], extra: impl Fn([f64; 2]) -> String) -> String {
+    let mut upper: Vec<[f64; 2]> = roots.iter().copied().filter(|r| r[1] >= 0.0).collect();
+    let lower = roots.iter().filter(|r| r[1] < 0.0).count();
+    let paired = lower == upper.iter().filter(|r| r[1] > 0.0).count();
+    if !paired {
+        upper = roots.to_vec();
+    }
+    upper.sort_by(|a, b| b[0].total_cmp(&a[0]).then(a[1].total_cmp(&b[1])));
+    if upper.is_empty() {
+        return "none".to_string();
+    }
+    upper
+        .iter()
+        .map(|&[re, im]| {
+            let z = if im == 0.0 {
+                num(re)
+            } else if paired {
+                format!("{} ± {}j", num(re), num(im.abs()))
+            } else {
+                format!(
+                    "{}{}{}j",
+                    num(re),
+                    if im < 0.0 { "-" } else { "+" },
+                    num(im.abs())
+                )
+            };
+            z + &extra([re, im])
+        })
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+pub(crate) fn poly_text(c: &[f64]) -> String {
+    let n = c.len();
+    let mut out = String::new();
+    for (i, &v) in c.iter().enumerate() {
+        if v == 0.0 {
+            continue;
+        }
+        let p = n - 1 - i;
+        let mag = v.abs();
+        let coef = if mag == 1.0 && p > 0 {
+            String::new()
+        } else {
+            num(mag) + if p > 0 { " " } else { "" }
+        };
+        let var = match p {
+            0 => String::new(),
+            1 => "s".to_string(),
+            _ => format!("s^{p}"),
+        };
+        if out.is_empty() {
+            out = format!("{}{coef}{var}", if v < 0.0 { "-" } else { "" });
+        } else {
+            let _ = write!(out, " {} {coef}{var}", if v < 0.0 { "-" } else { "+" });
+        }
+    }
+    if out.is_empty() { "0".to_string() } else { out }
+}
+
+fn opt(v: Option<f64>) -> String {
+    v.map_or_else(|| "unbounded".to_string(), num)
+}
+
+fn yes(b: bool) -> &'static str {
+    if b { "yes" } else { "NO" }
+}
+
+fn tracking_text(a: &AxisAnalysis) -> String {
+    let h_zero = a.spec.num.iter().all(|v| *v == 0.0);
+    let words = match a.report.tracking {
+        Tracking::Force => {
+            "force: H has a pole at s = 0 (Theorem 3.1, Fact 3.1b), so S_fx(0) = S_ff(0) = 0 \
+             and the force error vanishes in steady state for step inputs"
+        }
+        Tracking::Position if h_zero => {
+            "position: H = 0, a pure position axis: S_xx = S_xf = 0, the position error \
+             vanishes and the contact force is not controlled"
+        }
+        Tracking::Position => {
+            "position: H has a zero at s = 0 (Theorem 3.1, Fact 3.1a), so S_xx(0) = S_xf(0) = 0 \
+             and the position error vanishes in steady state for step inputs"
+        }
+        Tracking::None => {
+            "none: H has neither a pole nor a zero at s = 0 (Theorem 3.1), so both the \
+             position and the force error settle at non-zero values"
+        }
+    };
+    if a.report.stable_continuous {
+        words.to_string()
+    } else {
+        format!("{words}; but the contact loop is unstable, so the theorem does not apply")
+    }
+}
+
+fn ke_text(bound: Option<f64>, given: f64) -> String {
+    match bound {
+        None => format!(
+            "unbounded (stable up to {} N/m, the search limit)",
+            num(KE_SEARCH_MAX)
+        ),
+        Some(0.0) => "none (unstable for every K_E at or below the given one)".into(),
+        Some(k) if k < given => format!("{} N/m (below the given K_E: unstable here)", num(k)),
+        Some(k) if given > 0.0 => format!("{} N/m ({}x the given K_E)", num(k), num(k / given)),
+        Some(k) => format!("{} N/m", num(k)),
+    }
+}
+
+fn human(a: &Analysis) -> String {
+    let mut o = String::new();
+    let e = a.env;
+    let hz = 1.0 / a.period_s;
+    let method = match a.discretization {
+        Discretization::Tustin => "tustin",
+        Discretization::Zoh => "zoh",
+    };
+    let _ = writeln!(o, "tdyn analyze: controller from {}", a.controller_source);
+    let _ = writeln!(
+        o,
+        "  environment E(s) = {}: K_E = {} N/m, C_E = {} N s/m, M_E = {} kg (from {})",
+        poly_text(&[e.me_kg, e.ce_ns_per_m, e.ke_n_per_m]),
+        num(e.ke_n_per_m),
+        num(e.ce_ns_per_m),
+        num(e.me_kg),
+        a.environment_source
+    );
+    let _ = writeln!(
+        o,
+        "  sampled at {} Hz (T = {} s), H discretized by {method}, one sample of delay",
+        num(hz),
+        num(a.period_s)
+    );
+    for x in &a.axes {
+        let r = &x.report;
+        let h = if x.spec.num.iter().all(|v| *v == 0.0) {
+            "0 (pure position axis)".to_string()
+        } else {
+            format!(
+                "({}) / ({})",
+                poly_text(&x.spec.num),
+                poly_text(&x.spec.den)
+            )
+        };
+        let _ = writeln!(o);
+        let _ = writeln!(
+            o,
+            "axis {}: G(s) = {}, H(s) = {h}",
+            x.name,
+            poly_text(&[1.0, x.spec.kv, x.spec.kp])
+        );
+        let _ = writeln!(
+            o,
+            "  free roots (G = 0)         {}   stable: {}",
+            roots_text(&r.free_roots, |_| String::new()),
+            yes(r.stable_free)
+        );
+        let _ = writeln!(
+            o,
+            "  contact roots (Eq. 10)     {}   stable: {}",
+            roots_text(&r.continuous_roots, |_| String::new()),
+            yes(r.stable_continuous)
+        );
+        let _ = writeln!(
+            o,
+            "  discrete poles (z-plane)   {}",
+            roots_text(&r.discrete_poles, |[re, im]| format!(
+                " (|z| {})",
+                num(re.hypot(im))
+            ))
+        );
+        let _ = writeln!(
+            o,
+            "    inside unit circle: {} (largest |z| = {}), stable sampled: {}",
+            yes(r.stable_discrete),
+            num(r.discrete_spectral_radius),
+            yes(r.stable_discrete)
+        );
+        let _ = writeln!(o, "  tracking: {}", tracking_text(x));
+        let _ = writeln!(
+            o,
+            "  sensitivity (Eq. 9)  {:>12} {:>12} {:>14}",
+            "DC", "H-inf", "peak [rad/s]"
+        );
+        let s = &r.sensitivity;
+        for (label, v) in [
+            ("S_xx [m/m]", s.s_xx),
+            ("S_xf [m/N]", s.s_xf),
+            ("S_fx [N/m]", s.s_fx),
+            ("S_ff [N/N]", s.s_ff),
+        ] {
+            let SensitivitySummary {
+                dc,
+                hinf,
+                peak_rad_s,
+            } = v;
+            let _ = writeln!(
+                o,
+                "    {label:<16} {:>12} {:>12} {:>14}",
+                opt(dc),
+                opt(hinf),
+                opt(peak_rad_s)
+            );
+        }
+        let _ = writeln!(
+            o,
+            "  max stable K_E   continuous: {}",
+            ke_text(r.max_stable_ke_continuous, e.ke_n_per_m)
+        );
+        let _ = writeln!(
+            o,
+            "                   sampled:    {}",
+            ke_text(r.max_stable_ke_discrete, e.ke_n_per_m)
+        );
+    }
+    let _ = writeln!(o);
+    let _ = writeln!(o, "{}", verdict(a, method, hz));
+    o
+}
+
+fn verdict(a: &Analysis, method: &str, hz: f64) -> String {
+    let mut problems = Vec::new();
+    for x in &a.axes {
+        let r = &x.report;
+        if !r.stable_free {
+            problems.push(format!(
+                "axis {} in free motion (G has a root in the right half-plane or on the axis)",
+                x.name
+            ));
+        }
+        if !r.stable_continuous {
+            problems.push(format!("axis {} in contact (continuous time)", x.name));
+        }
+        if !r.stable_discrete {
+            problems.push(format!(
+                "axis {} sampled at {} Hz (largest |z| = {})",
+                x.name,
+                num(hz),
+                num(r.discrete_spectral_radius)
+            ));
+        }
+    }
+    if problems.is_empty() {
+        format!(
+            "verdict: stable: every axis is stable in free motion and in contact with this \
+             environment, in continuous time and sampled at {} Hz ({method}, one sample of delay)",
+            num(hz)
+        )
+    } else {
+        format!(
+            "verdict: UNSTABLE: {}; do not run this configuration against this environment",
+            problems.join("; ")
+        )
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Plots
+
+/// Writes the plots of every axis with `H != 0`; returns the files written.
+fn write_plots(a: &Analysis, dir: &Path) -> Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(dir).map_err(|e| {
+        BadInput(format!(
+            "cannot create the plot folder {}: {e}",
+            dir.display()
+        ))
+    })?;
+    let mut written = Vec::new();
+    for x in &a.axes {
+        let l = ContactLoop::new(&x.spec, &a.env)
+            .map_err(|e| BadInput(format!("axis {}: {e}", x.name)))?;
+        if l.is_position_axis() {
+            continue;
+        }
+        let bode_path = dir.join(format!("bode_{}.png", x.name));
+        bode_plot(&l, x, &bode_path)
+            .map_err(|e| anyhow!("{e}"))
+            .with_context(|| format!("cannot draw {}", bode_path.display()))?;
+        written.push(bode_path);
+        let step_path = dir.join(format!("step_{}.png", x.name));
+        step_plot(&l, x, &step_path)
+            .map_err(|e| anyhow!("{e}"))
+            .with_context(|| format!("cannot draw {}", step_path.display()))?;
+        written.push(step_path);
+    }
+    Ok(written)
+}
+
+type PlotResult = Result<(), Box<dyn std::error::Error>>;
+
+fn span(vals: impl Iterator<Item = f64>, pad: f64, min_span: f64) -> (f64, f64) {
+    let (lo, hi) = vals
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), v| {
+            (l.min(v), h.max(v))
+        });
+    if !lo.is_finite() {
+        return (-1.0, 1.0);
+    }
+    let mid = 0.5 * (lo + hi);
+    let half = (0.5 * (hi - lo)).max(0.5 * min_span) * (1.0 + 2.0 * pad);
+    (mid - half, mid + half)
+}
+
+fn env_caption(env: &Environment) -> String {
+    format!(
+        "K_E = {} N/m, C_E = {} N s/m, M_E = {} kg",
+        num(env.ke_n_per_m),
+        num(env.ce_ns_per_m),
+        num(env.me_kg)
+    )
+}
+
+/// `bode_<axis>.png`: `|S(jw)|` in dB of the four sensitivities, one panel each.
+fn bode_plot(l: &ContactLoop, x: &AxisAnalysis, path: &Path) -> PlotResult {
+    register_font();
+    let root = BitMapBackend::new(path, (1400, 1000)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let root = root.titled(
+        &format!(
+            "Sensitivities of axis {} (Eq. 9), {}",
+            x.name,
+            env_caption(l.environment())
+        ),
+        ("sans-serif", 28),
+    )?;
+    let s = l.sensitivities();
+    let sum = &x.report.sensitivity;
+    let panels: [(&str, &str, &TransferFunction, SensitivitySummary, RGBColor); 4] = [
+        (
+            "S_xx",
+            "position error / position input [m/m]",
+            &s.s_xx,
+            sum.s_xx,
+            BLUE,
+        ),
+        (
+            "S_xf",
+            "position error / force input [m/N]",
+            &s.s_xf,
+            sum.s_xf,
+            RGBColor(0, 140, 0),
+        ),
+        (
+            "S_fx",
+            "force error / position input [N/m]",
+            &s.s_fx,
+            sum.s_fx,
+            RED,
+        ),
+        (
+            "S_ff",
+            "force error / force input [N/N]",
+            &s.s_ff,
+            sum.s_ff,
+            RGBColor(150, 0, 150),
+        ),
+    ];
+    let (w_lo, w_hi) = BODE_RANGE_RAD_S;
+    for ((name, what, tf, summary, color), area) in
+        panels.into_iter().zip(root.split_evenly((2, 2)))
+    {
+        let pts: Vec<(f64, f64)> = bode(tf, w_lo, w_hi, 600)
+            .into_iter()
+            .filter(|(_, db)| db.is_finite())
+            .collect();
+        let (lo, hi) = span(pts.iter().map(|p| p.1), 0.06, 6.0);
+        let mut chart = ChartBuilder::on(&area)
+            .caption(format!("{name}: {what}"), ("sans-serif", 22))
+            .margin(15)
+            .margin_right(30)
+            .x_label_area_size(45)
+            .y_label_area_size(70)
+            .build_cartesian_2d((w_lo..w_hi).log_scale(), lo..hi)?;
+        chart
+            .configure_mesh()
+            .x_desc("frequency w [rad/s]")
+            .y_desc(format!("|{name}(jw)| [dB]"))
+            .x_label_formatter(&|w| num(*w))
+            .y_label_formatter(&|v| tick(*v))
+            .label_style(("sans-serif", 16))
+            .axis_desc_style(("sans-serif", 18))
+            .draw()?;
+        chart
+            .draw_series(LineSeries::new(pts.iter().copied(), color.stroke_width(2)))?
+            .label(format!("|{name}(jw)|"))
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            });
+        if let (Some(peak), Some(w)) = (summary.hinf, summary.peak_rad_s)
+            && peak > 0.0
+            && (w_lo..=w_hi).contains(&w)
+        {
+            let db = 20.0 * peak.log10();
+            chart
+                .draw_series(std::iter::once(Circle::new((w, db), 6, BLACK.filled())))?
+                .label(format!(
+                    "peak {} dB at {} rad/s",
+                    num_sig(db, 4),
+                    num_sig(w, 4)
+                ))
+                .legend(|(x, y)| Circle::new((x + 10, y), 5, BLACK.filled()));
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .label_font(("sans-serif", 16))
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .draw()?;
+    }
+    root.present()?;
+    Ok(())
+}
+
+/// A time span that shows the response settle (8 time constants of the slowest root), or
+/// grow (when a root is unstable), within 1 ms .. 60 s.
+fn step_span_s(roots: &[[f64; 2]]) -> f64 {
+    let slowest = roots
+        .iter()
+        .filter(|r| r[0] < 0.0)
+        .map(|r| -r[0])
+        .fold(f64::INFINITY, f64::min);
+    let growth = roots.iter().map(|r| r[0]).fold(0.0, f64::max);
+    let mut t = if slowest.is_finite() {
+        8.0 / slowest
+    } else {
+        1.0
+    };
+    if growth > 0.0 {
+        t = t.min(6.0 / growth);
+    }
+    t.clamp(1e-3, 60.0)
+}
+
+/// Shortens `t_end_s` to twice the 1 % settling time of the force in `resp` (roots that `N`
+/// cancels, like the paper's -20, -20, leave no trace in the response, so the roots alone
+/// overstate the span). Keeps `t_end_s` when the force has not settled by then.
+fn settled_span_s(resp: &StepResponse, t_end_s: f64) -> f64 {
+    let f = &resp.f_n;
+    let Some(&last) = f.last() else {
+        return t_end_s;
+    };
+    let (lo, hi) = f
+        .iter()
+        .fold((0.0f64, 0.0f64), |(l, h), v| (l.min(*v), h.max(*v)));
+    let band = 0.01 * (hi - lo).max(f64::MIN_POSITIVE);
+    let outside = f.iter().rposition(|v| (v - last).abs() > band);
+    match outside {
+        Some(i) if i + 1 < f.len() => (2.0 * resp.t_s[i + 1]).clamp(1e-3, t_end_s),
+        Some(_) => t_end_s,
+        None => t_end_s,
+    }
+}
+
+/// `step_<axis>.png`: force and position after a step of [`STEP_FORCE_N`] in `f_d`.
+fn step_plot(l: &ContactLoop, x: &AxisAnalysis, path: &Path) -> PlotResult {
+    register_font();
+    let t_long = step_span_s(&x.report.continuous_roots);
+    let probe = l.step_response(StepInput::ForceDesired, STEP_FORCE_N, t_long, 4000)?;
+    let t_end = settled_span_s(&probe, t_long);
+    let resp = l.step_response(StepInput::ForceDesired, STEP_FORCE_N, t_end, 1500)?;
+    let root = BitMapBackend::new(path, (1300, 900)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let root = root.titled(
+        &format!(
+            "Axis {}: step of f_d to {} N at t = 0, continuous loop ({})",
+            x.name,
+            num(STEP_FORCE_N),
+            env_caption(l.environment())
+        ),
+        ("sans-serif", 22),
+    )?;
+    let panels = root.split_evenly((2, 1));
+    let (f_lo, f_hi) = span(
+        resp.f_n.iter().copied().chain([0.0, STEP_FORCE_N]),
+        0.05,
+        1e-6,
+    );
+    let mut chart = ChartBuilder::on(&panels[0])
+        .caption(
+            if x.report.stable_discrete {
+                "sensed force f_s = E (x - x0)"
+            } else {
+                "sensed force f_s = E (x - x0); the SAMPLED loop is unstable (not shown)"
+            },
+            ("sans-serif", 20),
+        )
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(80)
+        .build_cartesian_2d(0.0..t_end, f_lo..f_hi)?;
+    chart
+        .configure_mesh()
+        .x_desc("time t [s]")
+        .y_desc("force [N] (push < 0)")
+        .y_label_formatter(&|v| tick(*v))
+        .label_style(("sans-serif", 16))
+        .axis_desc_style(("sans-serif", 18))
+        .draw()?;
+    chart
+        .draw_series(LineSeries::new(
+            resp.t_s.iter().copied().zip(resp.f_n.iter().copied()),
+            BLUE.stroke_width(3),
+        ))?
+        .label("sensed f_s")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.stroke_width(3)));
+    chart
+        .draw_series(LineSeries::new(
+            [(0.0, STEP_FORCE_N), (t_end, STEP_FORCE_N)],
+            RED.stroke_width(1),
+        ))?
+        .label("desired f_d")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED.stroke_width(1)));
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .label_font(("sans-serif", 16))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()?;
+    let mm = 1000.0;
+    let (x_lo, x_hi) = span(resp.x_m.iter().map(|v| v * mm).chain([0.0]), 0.05, 1e-9);
+    let mut chart = ChartBuilder::on(&panels[1])
+        .caption(
+            "tool position x (from the contact point, into the surface < 0)",
+            ("sans-serif", 20),
+        )
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(80)
+        .build_cartesian_2d(0.0..t_end, x_lo..x_hi)?;
+    chart
+        .configure_mesh()
+        .x_desc("time t [s]")
+        .y_desc("position x [mm]")
+        .y_label_formatter(&|v| tick(*v))
+        .label_style(("sans-serif", 16))
+        .axis_desc_style(("sans-serif", 18))
+        .draw()?;
+    chart
+        .draw_series(LineSeries::new(
+            resp.t_s
+                .iter()
+                .copied()
+                .zip(resp.x_m.iter().map(|v| v * mm)),
+            RGBColor(0, 140, 0).stroke_width(2),
+        ))?
+        .label("x")
+        .legend(|(x, y)| {
+            PathElement::new(
+                vec![(x, y), (x + 20, y)],
+                RGBColor(0, 140, 0).stroke_width(2),
+            )
+        });
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .label_font(("sans-serif", 16))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()?;
+    root.present()?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn num_is_short_and_readable() {
+        assert_eq!(num(0.0), "0");
+        assert_eq!(num(-20.0000000001), "-20");
+        assert_eq!(num(1e6), "1e6");
+        assert_eq!(num(1.5e-6), "1.5e-6");
+        assert_eq!(num(226.27417), "226.274");
+        assert_eq!(num(0.98019), "0.98019");
+    }
+
+    #[test]
+    fn roots_text_folds_conjugates() {
+        let r = [[-80.0, 240.0], [-80.0, -240.0], [-20.0, 0.0], [-20.0, 0.0]];
+        assert_eq!(roots_text(&r, |_| String::new()), "-20, -20, -80 ± 240j");
+    }
+
+    #[test]
+    fn poly_text_skips_zero_terms() {
+        assert_eq!(poly_text(&[1.0, 160.0, 0.0]), "s^2 + 160 s");
+        assert_eq!(poly_text(&[0.0, 0.0, 1e6]), "1e6");
+        assert_eq!(poly_text(&[2.0, -3.0, 1.0]), "2 s^2 - 3 s + 1");
+    }
+}
