@@ -24,6 +24,9 @@ use crate::record::{LoopSummary, RecordRow, RunRecord};
 use crate::safety::{InputLimits, SafeReason, Supervisor, check_force, check_state};
 use crate::task::Blend;
 
+/// With a lockstep plant, how long to poll for the next state before blocking on its event [ns].
+pub const LOCKSTEP_SPIN_NS: u64 = 50_000;
+
 /// How long the setpoint takes to rejoin the task after safe mode [s].
 pub const RESUME_BLEND_S: f64 = 1.0;
 
@@ -251,6 +254,12 @@ pub fn run(cfg: &Validated, opts: &RunOptions) -> Result<RunRecord, RunError> {
                     let waited = monotonic_ns() - t0;
                     if waited >= timeout_ns || opts.stop.load(Ordering::Relaxed) {
                         break;
+                    }
+                    // Lockstep: the next state usually follows within microseconds (one RK4
+                    // period of the plant); polling briefly saves two event wake-ups a cycle.
+                    if lockstep && waited < LOCKSTEP_SPIN_NS {
+                        core::hint::spin_loop();
+                        continue;
                     }
                     state_ev.wait(Duration::from_nanos((timeout_ns - waited).min(100_000_000)))?;
                 }

@@ -109,6 +109,9 @@ pub enum RunnerError {
     Bus(#[from] BusError),
 }
 
+/// Lockstep: how long to poll for the answering torque before blocking on its event [ns].
+pub const LOCKSTEP_SPIN_NS: u64 = 50_000;
+
 const EV_HOLD: u8 = 1;
 const EV_SAFE: u8 = 2;
 const EV_RESUMED: u8 = 3;
@@ -386,6 +389,12 @@ pub fn run<B: Backend>(backend: &mut B, opts: &RunnerOptions) -> Result<PlantSum
                         let _ = force_pub.publish(&force);
                         let _ = state_pub.publish(&state);
                         last_pub = now;
+                    }
+                    // The answer usually comes within microseconds: poll briefly before
+                    // blocking on the event (saves a wake-up a cycle; lockstep only).
+                    if now - publish_ns < LOCKSTEP_SPIN_NS {
+                        core::hint::spin_loop();
+                        continue;
                     }
                     torque_ev.wait(Duration::from_millis(20))?;
                 }
