@@ -294,6 +294,32 @@ mod tests {
         sim.arm().inverse_kinematics([y, z], Elbow::Up).unwrap()
     }
 
+    /// A static load f_0 is sensed as f_0 and felt by the arm as -J^T f_0, like contact.
+    #[test]
+    fn static_load_is_sensed_and_pushes_back_on_the_arm() {
+        let free = Sim::new(&SimConfig {
+            environment: EnvironmentConfig::free_space(),
+            ..SimConfig::paper()
+        })
+        .unwrap();
+        let loaded = Sim::new(&SimConfig {
+            environment: EnvironmentConfig::free_space(),
+            load_n: [5.0, -40.0],
+            ..SimConfig::paper()
+        })
+        .unwrap();
+        let q = q_at(&free, 2.3, 0.2);
+        let qd = JointVec::<2>::new(0.1, -0.2);
+        let tau = JointVec::<2>::new(10.0, 3.0);
+        let a = free.dynamics(&q, &qd, &tau);
+        let b = loaded.dynamics(&q, &qd, &tau);
+        assert_eq!(b.f_n, TaskVec::<2>::new(5.0, -40.0));
+        let m = free.arm().mass_matrix(&q);
+        let reaction = m * (b.qdd_rad_s2 - a.qdd_rad_s2);
+        let expect = -(free.arm().jacobian(&q).transpose() * TaskVec::<2>::new(5.0, -40.0));
+        assert!((reaction - expect).norm() < 1e-9, "{reaction} vs {expect}");
+    }
+
     #[test]
     fn sim_starts_at_rest_at_the_paper_start_pose() {
         let sim = paper();
