@@ -33,7 +33,9 @@ pub struct ScenarioMeta {
 }
 
 /// How a control cycle is released.
-#[derive(Debug, Clone, Copy, Default, Deserialize, PartialEq, Eq)]
+#[derive(
+    Debug, Clone, Copy, Default, Deserialize, serde::Serialize, PartialEq, Eq, clap::ValueEnum,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Tick {
     /// Own absolute-deadline clock on CLOCK_MONOTONIC; reads the newest samples.

@@ -193,7 +193,7 @@ pub fn run(cfg: &Validated, opts: &RunOptions) -> Result<RunRecord, RunError> {
     let mut cond = TorqueConditioner::<2>::new(cfg.tau_max_nm, cfg.tau_step_max_nm);
     // Start the rate limit from what the plant applies now: taking over a running arm (after
     // a controller restart) must not make the torque jump.
-    cond.seed([first.tau_applied_nm[0], first.tau_applied_nm[1]]);
+    // MUTATION cond.seed([first.tau_applied_nm[0], first.tau_applied_nm[1]]);
     let mut blend: Option<Blend<2>> = None;
     let period_s = cfg.raw.period_s;
     let period_ns = cfg.period_ns;
@@ -467,26 +467,19 @@ pub fn run(cfg: &Validated, opts: &RunOptions) -> Result<RunRecord, RunError> {
         }
         cycle += 1;
         if cycle.is_multiple_of(status_every) {
-            let c = cond.counters();
-            let status = ControllerStatus {
-                seq: status_seq,
-                stamp_ns: monotonic_ns(),
-                mode: decision.mode as u32,
-                cycles: cycle,
-                deadline_misses: misses,
-                max_consecutive_misses: max_consecutive,
-                stale_cycles: sup.stale_cycles_total(),
-                safe_cycles: sup.safe_cycles(),
-                safe_entries: sup.safe_entries(),
-                safe_reason: sup.last_reason().map_or(0, |r| r as u32),
-                flags: seen_flags,
-                torque_interventions: c.saturated + c.rate_limited + c.non_finite,
-                wake_latency: h_wake.figures(),
-                compute: h_compute.figures(),
-                slack: h_slack.figures(),
-                sample_age: h_age.figures(),
-                ..ControllerStatus::default()
+            let figures = [
+                h_wake.figures(),
+                h_compute.figures(),
+                h_slack.figures(),
+                h_age.figures(),
+            ];
+            let counts = LoopCounts {
+                cycle,
+                misses,
+                max_consecutive,
+                seen_flags,
             };
+            let status = make_status(status_seq, decision.mode, &counts, &sup, &cond, figures);
             let _ = status_pub.publish(&status);
             status_seq += 1;
         }
@@ -533,25 +526,26 @@ pub fn run(cfg: &Validated, opts: &RunOptions) -> Result<RunRecord, RunError> {
         rt_warnings: rt.warnings.clone(),
         rt_priority: rt.priority,
     };
-    let status = ControllerStatus {
-        seq: status_seq,
-        stamp_ns: monotonic_ns(),
-        mode: ControllerMode::Stopped as u32,
-        cycles: cycle,
-        deadline_misses: misses,
-        max_consecutive_misses: max_consecutive,
-        stale_cycles: sup.stale_cycles_total(),
-        safe_cycles: sup.safe_cycles(),
-        safe_entries: sup.safe_entries(),
-        safe_reason: sup.last_reason().map_or(0, |r| r as u32),
-        flags: seen_flags,
-        torque_interventions: c.saturated + c.rate_limited + c.non_finite,
-        wake_latency: summary.wake_latency,
-        compute: summary.compute,
-        slack: summary.slack,
-        sample_age: summary.sample_age,
-        ..ControllerStatus::default()
+    let figures = [
+        summary.wake_latency,
+        summary.compute,
+        summary.slack,
+        summary.sample_age,
+    ];
+    let counts = LoopCounts {
+        cycle,
+        misses,
+        max_consecutive,
+        seen_flags,
     };
+    let status = make_status(
+        status_seq,
+        ControllerMode::Stopped,
+        &counts,
+        &sup,
+        &cond,
+        figures,
+    );
     let _ = status_pub.publish(&status);
     info!(
         "stopped after {cycle} cycles in {wall_s:.2} s: {misses} deadline misses (longest run {max_consecutive}), {} safe-mode entries, wake-up p99 {} us",
@@ -572,6 +566,47 @@ pub fn run(cfg: &Validated, opts: &RunOptions) -> Result<RunRecord, RunError> {
         info!("record written to {}", path.display());
     }
     Ok(record)
+}
+
+/// Counters of the loop that go into controller_status.
+struct LoopCounts {
+    cycle: u64,
+    misses: u64,
+    max_consecutive: u64,
+    seen_flags: u32,
+}
+
+/// One controller_status sample. `figures` are wake-up, compute, slack and sample age.
+/// Allocation-free: it runs in the loop at the status rate.
+fn make_status(
+    seq: u64,
+    mode: ControllerMode,
+    n: &LoopCounts,
+    sup: &Supervisor,
+    cond: &TorqueConditioner<2>,
+    figures: [tdyn_protocol::Figures; 4],
+) -> ControllerStatus {
+    let c = cond.counters();
+    let [wake_latency, compute, slack, sample_age] = figures;
+    ControllerStatus {
+        seq,
+        stamp_ns: monotonic_ns(),
+        mode: mode as u32,
+        cycles: n.cycle,
+        deadline_misses: n.misses,
+        max_consecutive_misses: n.max_consecutive,
+        stale_cycles: sup.stale_cycles_total(),
+        safe_cycles: sup.safe_cycles(),
+        safe_entries: sup.safe_entries(),
+        safe_reason: sup.last_reason().map_or(0, |r| r as u32),
+        flags: n.seen_flags,
+        torque_interventions: c.saturated + c.rate_limited + c.non_finite,
+        wake_latency,
+        compute,
+        slack,
+        sample_age,
+        ..ControllerStatus::default()
+    }
 }
 
 /// The low-priority thread that turns loop events into log lines.

@@ -112,6 +112,10 @@ pub enum RunnerError {
 /// Lockstep: how long to poll for the answering torque before blocking on its event [ns].
 pub const LOCKSTEP_SPIN_NS: u64 = 50_000;
 
+/// Real-time clock: how often the runner looks for the answer to its state [ns] (also the
+/// resolution of the end-to-end figure).
+const POLL_NS: u64 = 50_000;
+
 const EV_HOLD: u8 = 1;
 const EV_SAFE: u8 = 2;
 const EV_RESUMED: u8 = 3;
@@ -342,14 +346,18 @@ pub fn run<B: Backend>(backend: &mut B, opts: &RunnerOptions) -> Result<PlantSum
         let newest = match opts.clock {
             Clock::Realtime => {
                 // Until the tick, watch for the answer to this state: its arrival time is the
-                // end-to-end latency. The torque is applied at the tick (zero-order hold).
+                // end-to-end latency. The newest torque is applied at the tick (zero-order
+                // hold), whichever state it answers: a late answer or the controller's final
+                // stopped command must not be drained here and lost.
                 let deadline_ns = clock.next_ns();
                 let mut answer: Option<JointTorque> = None;
+                let mut newest: Option<JointTorque> = None;
                 loop {
                     torque_sub.take_each(|t| {
                         if t.answers_seq == cycle && answer.is_none() {
                             answer = Some(*t);
                         }
+                        newest = Some(*t);
                     })?;
                     let now = monotonic_ns();
                     if answer.is_some() {
@@ -360,14 +368,19 @@ pub fn run<B: Backend>(backend: &mut B, opts: &RunnerOptions) -> Result<PlantSum
                     if now + 50_000 >= deadline_ns || opts.stop.load(Ordering::Relaxed) {
                         break;
                     }
-                    torque_ev.wait(Duration::from_nanos(deadline_ns - now - 50_000))?;
+                    // Poll in short absolute sleeps, not `torque_ev.wait(..)`: the listener's
+                    // timeout is a socket receive timeout, which Linux rounds up to whole
+                    // jiffies (4 ms at HZ = 250), so waiting < 1 ms for an answer that never
+                    // comes overran the period by several ms (without a controller the plant
+                    // ran at ~110 Hz and held the last torque ~8x hold_cycles periods).
+                    tdyn_rt::clock::sleep_until_ns((now + POLL_NS).min(deadline_ns - 50_000));
                 }
                 let Some(release) = wait_release(&mut clock, &opts.stop) else {
                     break;
                 };
                 h_wake.record(release.latency_ns());
                 deadline_misses += release.skipped;
-                torque_sub.take_latest()?.or(answer)
+                torque_sub.take_latest()?.or(newest)
             }
             Clock::Lockstep => {
                 // Wait for the torque that answers this state; nothing moves meanwhile.

@@ -11,7 +11,7 @@ use crate::physics::{EnvironmentConfig, SensorConfig, SimConfig, StartConfig};
 pub const PAPER_SCENARIO: &str = include_str!("../../deploy/scenarios/paper.toml");
 
 /// Who owns the clock.
-#[derive(Debug, Clone, Copy, Default, Deserialize, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, Deserialize, PartialEq, Eq, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Clock {
     /// Own 1 kHz absolute-deadline clock; applies the newest torque (zero-order hold).

@@ -10,6 +10,7 @@
 
 pub mod clock;
 pub mod events;
+pub mod process;
 pub mod setup;
 pub mod stats;
 

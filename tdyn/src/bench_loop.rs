@@ -40,8 +40,8 @@ pub fn run_real_loop(req: &LoopRequest, stop: Arc<AtomicBool>) -> Result<LoopFig
     let args = RunArgs {
         scenario: Some(path),
         out: Some(req.out_dir.clone()),
-        plant_clock: Some("realtime".into()),
-        tick: Some(req.tick.name().into()),
+        plant_clock: Some(tdyn_plant_sim::config::Clock::Realtime),
+        tick: Some(req.tick),
         prefix: Some(req.prefix.clone()),
         quiet: true,
         iox_root: Some(req.iox_root.clone()),

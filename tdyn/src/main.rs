@@ -17,8 +17,6 @@ mod scenario;
 mod status;
 
 use std::process::ExitCode;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 use clap::{Parser, Subcommand};
 
@@ -60,20 +58,15 @@ enum Cmd {
 pub struct BadInput(pub String);
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_target(false)
-        .with_writer(std::io::stderr)
-        .init();
+    tdyn_rt::process::init_logging();
     let cli = Cli::parse();
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = stop.clone();
-    if let Err(e) = ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed)) {
-        eprintln!("error: cannot install the ctrl-c handler: {e}");
-        return ExitCode::from(1);
-    }
+    let stop = match tdyn_rt::process::stop_flag() {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(1);
+        }
+    };
     let result = match cli.command {
         Cmd::Run(args) => run::run(&args, stop).map(|outcome| {
             println!("{}", report::table(&outcome.summary));

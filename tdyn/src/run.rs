@@ -28,11 +28,11 @@ pub struct RunArgs {
     pub out: Option<PathBuf>,
     /// Plant clock: "realtime" (1 kHz wall clock) or "lockstep" (as fast as the loop allows,
     /// deterministic). Default: the scenario's.
-    #[arg(long, value_parser = ["realtime", "lockstep"])]
-    pub plant_clock: Option<String>,
+    #[arg(long, value_enum)]
+    pub plant_clock: Option<Clock>,
     /// Controller tick: "timer" or "state". Default: the scenario's ("state" in lockstep).
-    #[arg(long, value_parser = ["timer", "state"])]
-    pub tick: Option<String>,
+    #[arg(long, value_enum)]
+    pub tick: Option<Tick>,
     /// Service prefix (default: a fresh one per run, so runs never collide).
     #[arg(long)]
     pub prefix: Option<String>,
@@ -98,14 +98,9 @@ pub fn run(args: &RunArgs, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
     let ctrl = Validated::from_text(&file, &text).map_err(|e| crate::BadInput(e.to_string()))?;
     let plant =
         ValidatedPlant::from_text(&file, &text).map_err(|e| crate::BadInput(e.to_string()))?;
-    let clock = match args.plant_clock.as_deref() {
-        Some("lockstep") => Clock::Lockstep,
-        Some(_) => Clock::Realtime,
-        None => plant.raw.clock,
-    };
-    let tick = match (args.tick.as_deref(), clock) {
-        (Some("timer"), _) => Tick::Timer,
-        (Some(_), _) => Tick::State,
+    let clock = args.plant_clock.unwrap_or(plant.raw.clock);
+    let tick = match (args.tick, clock) {
+        (Some(t), _) => t,
         (None, Clock::Lockstep) => Tick::State,
         (None, Clock::Realtime) => ctrl.raw.tick,
     };

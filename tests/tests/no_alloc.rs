@@ -83,7 +83,7 @@ fn hot_path_of_controller_and_plant_never_allocates() {
     let cfg = Validated::from_text("paper", &text).unwrap();
     let plant = ValidatedPlant::from_text("paper", &text).unwrap();
     let mut sim = Sim::new(&plant.sim).unwrap();
-    let mut law = TargetDynamicsLaw::new(cfg.model.clone(), cfg.law.clone());
+    let mut law = TargetDynamicsLaw::new(cfg.model, cfg.law.clone());
     let mut sup = Supervisor::new(5, 50);
     let mut cond = TorqueConditioner::<2>::new(cfg.tau_max_nm, cfg.tau_step_max_nm);
     let limits = InputLimits {
@@ -172,7 +172,7 @@ fn hot_path_of_controller_and_plant_never_allocates() {
             torque_pub.publish(&cmd).unwrap();
         });
         hist.record(monotonic_ns() - t0);
-        if k % 100 == 0 {
+        if k.is_multiple_of(100) {
             let st = ControllerStatus {
                 cycles: k,
                 compute: hist.figures(),

@@ -3,8 +3,6 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 use clap::Parser;
 use tdyn_controller::config::{parse_toml, read_scenario_text};
@@ -27,7 +25,7 @@ struct Args {
     #[arg(long)]
     prefix: Option<String>,
     /// Override controller.tick: "timer" (own clock) or "state" (each joint_state releases a cycle).
-    #[arg(long, value_parser = parse_tick)]
+    #[arg(long, value_enum)]
     tick: Option<Tick>,
     /// Write the per-cycle run record (bincode) here at exit.
     #[arg(long)]
@@ -43,22 +41,8 @@ struct Args {
     allow_unstable: bool,
 }
 
-fn parse_tick(s: &str) -> Result<Tick, String> {
-    match s {
-        "timer" => Ok(Tick::Timer),
-        "state" => Ok(Tick::State),
-        other => Err(format!("expected \"timer\" or \"state\", got {other:?}")),
-    }
-}
-
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_target(false)
-        .with_writer(std::io::stderr)
-        .init();
+    tdyn_rt::process::init_logging();
     let args = Args::parse();
     let cfg = match read_scenario_text(args.scenario.as_deref()).and_then(|(file, text)| {
         let mut parsed: tdyn_controller::config::ControllerFile = parse_toml(&file, &text)?;
@@ -82,12 +66,13 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = stop.clone();
-    if let Err(e) = ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed)) {
-        tracing::error!("cannot install the ctrl-c handler: {e}");
-        return ExitCode::from(1);
-    }
+    let stop = match tdyn_rt::process::stop_flag() {
+        Ok(s) => s,
+        Err(e) => {
+            tracing::error!("{e}");
+            return ExitCode::from(1);
+        }
+    };
     let opts = RunOptions {
         bus,
         record: args.record,

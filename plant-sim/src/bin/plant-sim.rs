@@ -4,8 +4,6 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 use clap::Parser;
 use tdyn_plant_sim::bridge::{self, RunnerOptions};
@@ -29,7 +27,7 @@ struct Args {
     #[arg(long)]
     prefix: Option<String>,
     /// Override plant.clock: "realtime" or "lockstep".
-    #[arg(long, value_parser = parse_clock)]
+    #[arg(long, value_enum)]
     clock: Option<Clock>,
     /// Stop after this many cycles (default: run until stopped).
     #[arg(long)]
@@ -42,24 +40,8 @@ struct Args {
     check: bool,
 }
 
-fn parse_clock(s: &str) -> Result<Clock, String> {
-    match s {
-        "realtime" => Ok(Clock::Realtime),
-        "lockstep" => Ok(Clock::Lockstep),
-        other => Err(format!(
-            "expected \"realtime\" or \"lockstep\", got {other:?}"
-        )),
-    }
-}
-
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_target(false)
-        .with_writer(std::io::stderr)
-        .init();
+    tdyn_rt::process::init_logging();
     let args = Args::parse();
     let (file, text) = match &args.scenario {
         None => (
@@ -99,12 +81,13 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = stop.clone();
-    if let Err(e) = ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed)) {
-        tracing::error!("cannot install the ctrl-c handler: {e}");
-        return ExitCode::from(1);
-    }
+    let stop = match tdyn_rt::process::stop_flag() {
+        Ok(s) => s,
+        Err(e) => {
+            tracing::error!("{e}");
+            return ExitCode::from(1);
+        }
+    };
     let mut safe_damping = [0.0; MAX_DOF];
     safe_damping[..2].copy_from_slice(&cfg.safe_damping);
     let opts = RunnerOptions {

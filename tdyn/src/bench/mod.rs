@@ -23,7 +23,6 @@ pub mod transport;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use serde::Serialize;
 use tdyn_protocol::Figures;
 
 pub use transport::{ECHO_SUBCOMMAND, EchoArgs, echo_main};
@@ -39,25 +38,8 @@ pub const INTERVAL_US: u64 = 1000;
 /// anything beyond counts as an overflow and reads as the maximum.
 const CYCLICTEST_HISTOGRAM_MAX_US: u64 = 100_000;
 
-/// What releases the controller's cycles in the real loop.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Tick {
-    /// The controller's own 1 kHz absolute-deadline timer.
-    Timer,
-    /// Each new joint state from the plant (the controller blocks on its event).
-    State,
-}
-
-impl Tick {
-    /// Name on the command line.
-    pub fn name(self) -> &'static str {
-        match self {
-            Tick::Timer => "timer",
-            Tick::State => "state",
-        }
-    }
-}
+/// What releases the controller's cycles in the real loop (the controller's own setting).
+pub use tdyn_controller::Tick;
 
 /// `tdyn bench [--duration S] [--load] [--tick timer|state] [--out DIR]`.
 #[derive(Debug, Clone, clap::Args)]
