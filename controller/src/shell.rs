@@ -193,7 +193,7 @@ pub fn run(cfg: &Validated, opts: &RunOptions) -> Result<RunRecord, RunError> {
     let mut cond = TorqueConditioner::<2>::new(cfg.tau_max_nm, cfg.tau_step_max_nm);
     // Start the rate limit from what the plant applies now: taking over a running arm (after
     // a controller restart) must not make the torque jump.
-    // MUTATION cond.seed([first.tau_applied_nm[0], first.tau_applied_nm[1]]);
+    cond.seed([first.tau_applied_nm[0], first.tau_applied_nm[1]]);
     let mut blend: Option<Blend<2>> = None;
     let period_s = cfg.raw.period_s;
     let period_ns = cfg.period_ns;
