@@ -228,7 +228,9 @@ pub fn run(cfg: &Validated, opts: &RunOptions) -> Result<RunRecord, RunError> {
         let (scheduled_ns, actual_ns, deadline_ns, skipped, new_state, stale_now) = match tick {
             Tick::Timer => {
                 let Some(r) = clock.wait() else { continue };
-                let s = state_sub.take_latest()?;
+                let s = state_sub
+                    .take_latest()?
+                    .filter(|s| !is_repeat(s, &newest_state, cycle));
                 (
                     r.scheduled_ns,
                     r.actual_ns,
@@ -247,7 +249,9 @@ pub fn run(cfg: &Validated, opts: &RunOptions) -> Result<RunRecord, RunError> {
                 let t0 = monotonic_ns();
                 let mut got = pending.take();
                 while got.is_none() {
-                    got = state_sub.take_latest()?;
+                    got = state_sub
+                        .take_latest()?
+                        .filter(|s| !is_repeat(s, &newest_state, cycle));
                     if got.is_some() {
                         break;
                     }
@@ -566,6 +570,12 @@ pub fn run(cfg: &Validated, opts: &RunOptions) -> Result<RunRecord, RunError> {
         info!("record written to {}", path.display());
     }
     Ok(record)
+}
+
+/// A lockstep plant re-publishes the state it waits on (for a controller that starts late):
+/// the same seq with the same stamp is that repeat, not a new sample and not a backwards seq.
+fn is_repeat(s: &JointState, newest: &JointState, cycle: u64) -> bool {
+    cycle > 0 && s.seq == newest.seq && s.stamp_ns == newest.stamp_ns
 }
 
 /// Counters of the loop that go into controller_status.

@@ -112,10 +112,6 @@ pub enum RunnerError {
 /// Lockstep: how long to poll for the answering torque before blocking on its event [ns].
 pub const LOCKSTEP_SPIN_NS: u64 = 50_000;
 
-/// Real-time clock: how often the runner looks for the answer to its state [ns] (also the
-/// resolution of the end-to-end figure).
-const POLL_NS: u64 = 50_000;
-
 const EV_HOLD: u8 = 1;
 const EV_SAFE: u8 = 2;
 const EV_RESUMED: u8 = 3;
@@ -368,12 +364,9 @@ pub fn run<B: Backend>(backend: &mut B, opts: &RunnerOptions) -> Result<PlantSum
                     if now + 50_000 >= deadline_ns || opts.stop.load(Ordering::Relaxed) {
                         break;
                     }
-                    // Poll in short absolute sleeps, not `torque_ev.wait(..)`: the listener's
-                    // timeout is a socket receive timeout, which Linux rounds up to whole
-                    // jiffies (4 ms at HZ = 250), so waiting < 1 ms for an answer that never
-                    // comes overran the period by several ms (without a controller the plant
-                    // ran at ~110 Hz and held the last torque ~8x hold_cycles periods).
-                    tdyn_rt::clock::sleep_until_ns((now + POLL_NS).min(deadline_ns - 50_000));
+                    // Listener::wait has a high-resolution timeout (ppoll), so this returns at
+                    // the answer or just before the tick, never jiffies late.
+                    torque_ev.wait(Duration::from_nanos(deadline_ns - now - 50_000))?;
                 }
                 let Some(release) = wait_release(&mut clock, &opts.stop) else {
                     break;

@@ -96,12 +96,14 @@ impl Bus {
             .create::<ipc::Service>()
             .map_err(|e| BusError::Node {
                 node: node_name.to_string(),
-                reason: match format!("{e:?}").as_str() {
-                    "InsufficientPermissions" => format!(
-                        "no permission on {}: another user owns this robot's iceoryx2 files; run every tdyn process of one robot under the same account (see deploy/systemd/README.md)",
-                        cfg.root
+                reason: match (format!("{e:?}").as_str(), foreign_owner(&cfg.root)) {
+                    // iceoryx2 0.10 reports a node folder it may not write as InternalError.
+                    ("InsufficientPermissions", _) | (_, Some(_)) => format!(
+                        "no permission on {}{}: another user owns this robot's iceoryx2 files; run every tdyn process of one robot under the same account (see deploy/systemd/README.md)",
+                        cfg.root,
+                        foreign_owner(&cfg.root).map_or(String::new(), |uid| format!(" (owned by uid {uid})"))
                     ),
-                    other => format!("{other}; check that {} is writable and /dev/shm is mounted", cfg.root),
+                    (other, None) => format!("{other}; check that {} is writable and /dev/shm is mounted", cfg.root),
                 },
             })?;
         Ok(Bus {
@@ -243,6 +245,23 @@ impl Bus {
     }
 }
 
+/// The uid owning `root` or its `nodes/` folder when that is not this process's effective
+/// uid and this process cannot write there: another user runs this robot.
+fn foreign_owner(root: &str) -> Option<u32> {
+    use std::os::unix::fs::MetadataExt;
+    // SAFETY: geteuid has no preconditions.
+    let me = unsafe { libc::geteuid() };
+    [format!("{root}nodes"), root.to_string()]
+        .into_iter()
+        .find_map(|dir| {
+            let meta = std::fs::metadata(&dir).ok()?;
+            let c = std::ffi::CString::new(dir).ok()?;
+            // SAFETY: a valid NUL-terminated path.
+            let writable = unsafe { libc::access(c.as_ptr(), libc::W_OK) } == 0;
+            (meta.uid() != me && !writable).then_some(meta.uid())
+        })
+}
+
 type PortFactoryPubSub<T> =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
 type PortFactoryEvent = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
@@ -349,10 +368,40 @@ impl Listener {
     /// Waits at most `timeout` for the topic's event and consumes all pending ones. Returns
     /// `true` if an event came, `false` on timeout or when a signal interrupted the wait
     /// (the caller then checks its stop flag).
+    ///
+    /// Waits with `ppoll` on the listener's file descriptor (a high-resolution timeout), not
+    /// with iceoryx2's `timed_wait`, whose socket receive timeout Linux rounds up to whole
+    /// jiffies (4 ms at HZ = 250): a sub-millisecond wait for a sample that does not come
+    /// would otherwise overrun a 1 kHz period several times over.
     pub fn wait(&self, timeout: Duration) -> Result<bool, BusError> {
-        match self.listener.timed_wait(|_| {}, timeout) {
+        if self
+            .listener
+            .try_wait(|_| {})
+            .map_err(|_| BusError::Wait(self.topic))?
+            > 0
+        {
+            return Ok(true);
+        }
+        // SAFETY: the descriptor belongs to the listener, which outlives this call.
+        let fd = unsafe { self.listener.file_descriptor().native_handle() };
+        let mut pfd = libc::pollfd {
+            fd,
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        let ts = libc::timespec {
+            tv_sec: timeout.as_secs() as libc::time_t,
+            tv_nsec: timeout.subsec_nanos() as libc::c_long,
+        };
+        // SAFETY: one valid pollfd, a valid timespec, no signal mask change.
+        let rc = unsafe { libc::ppoll(&mut pfd, 1, &ts, core::ptr::null()) };
+        if rc <= 0 {
+            // 0: timeout; -1: EINTR (a signal: the caller checks its stop flag) or a poll error,
+            // which the next try_wait reports if it persists.
+            return Ok(false);
+        }
+        match self.listener.try_wait(|_| {}) {
             Ok(n) => Ok(n > 0),
-            Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(false),
             Err(_) => Err(BusError::Wait(self.topic)),
         }
     }

@@ -168,3 +168,169 @@ impl Csv {
         self.rows.iter().map(|r| r[i]).collect()
     }
 }
+
+// ---- helpers of the fault and permission tests ------------------------------------------
+
+/// A long-running child whose stderr goes to a file in the sandbox (a pipe could fill up
+/// and block it). Killed on drop if still running, so a failing test leaks no process.
+#[derive(Debug)]
+pub struct Proc {
+    /// The child.
+    pub child: Child,
+    /// Where its stderr goes.
+    pub log_path: PathBuf,
+    /// Name for messages.
+    pub name: String,
+}
+
+impl Sandbox {
+    /// Starts `cmd` with stdout and stderr in `<dir>/<name>.log`.
+    pub fn spawn(&self, name: &str, mut cmd: Command) -> Proc {
+        let log_path = self.dir.join(format!("{name}.log"));
+        let log = std::fs::File::create(&log_path).expect("log file");
+        let out = log.try_clone().expect("log file");
+        let child = cmd
+            .stdout(Stdio::from(out))
+            .stderr(Stdio::from(log))
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
+        Proc {
+            child,
+            log_path,
+            name: name.to_string(),
+        }
+    }
+}
+
+impl Proc {
+    /// Process id.
+    pub fn pid(&self) -> i32 {
+        self.child.id() as i32
+    }
+
+    /// Sends signal `sig` (e.g. `libc::SIGINT`, `libc::SIGKILL`).
+    pub fn signal(&self, sig: i32) {
+        // SAFETY: kill(2) on our own, not yet reaped child.
+        let r = unsafe { libc::kill(self.pid(), sig) };
+        assert_eq!(r, 0, "kill({}, {sig}) failed", self.name);
+    }
+
+    /// Whether it still runs.
+    pub fn running(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(None))
+    }
+
+    /// Waits for the exit, with a generous safety timeout (not a timing assertion): after
+    /// it the child is killed and the test fails with its log.
+    pub fn wait(&mut self, timeout: Duration) -> std::process::ExitStatus {
+        let t0 = Instant::now();
+        loop {
+            if let Some(st) = self.child.try_wait().expect("try_wait") {
+                return st;
+            }
+            if t0.elapsed() > timeout {
+                let _ = self.child.kill();
+                let _ = self.child.wait();
+                panic!(
+                    "{} did not exit within the safety timeout of {timeout:?}; its log:\n{}",
+                    self.name,
+                    self.log()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// What it wrote so far.
+    pub fn log(&self) -> String {
+        std::fs::read_to_string(&self.log_path).unwrap_or_default()
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if matches!(self.child.try_wait(), Ok(None)) {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// Polls `cond` until it holds; panics naming `what` after the safety `timeout` (a hung
+/// peer must not hang the suite; this is not a timing assertion).
+pub fn wait_until(what: &str, timeout: Duration, mut cond: impl FnMut() -> bool) {
+    let t0 = Instant::now();
+    while !cond() {
+        assert!(
+            t0.elapsed() < timeout,
+            "gave up waiting for {what} after the safety timeout of {timeout:?}"
+        );
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
+/// Applies `replacen(old, new, 1)` to `text`, panicking if `old` is not there (a scenario
+/// edit that silently does nothing would make a test pass for the wrong reason).
+pub fn edit(text: &str, old: &str, new: &str) -> String {
+    assert!(text.contains(old), "scenario edit: {old:?} not found");
+    text.replacen(old, new, 1)
+}
+
+/// The bus of a test's robot, for a test acting as a peer.
+pub fn test_bus(sb: &Sandbox, node: &str) -> tdyn_protocol::Bus {
+    let cfg = tdyn_protocol::BusConfig::with_root(&sb.prefix, TEST_ROOT).expect("bus config");
+    tdyn_protocol::Bus::open(node, &cfg).expect("test peer bus")
+}
+
+/// Reads a `plant-sim --summary` file.
+pub fn read_plant_summary(path: &Path) -> tdyn_plant_sim::bridge::PlantSummary {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    bincode::serde::decode_from_slice(&bytes, bincode::config::standard())
+        .unwrap_or_else(|e| panic!("{}: not a plant summary: {e}", path.display()))
+        .0
+}
+
+/// Joint positions of the paper arm's start pose (what the real plant publishes first).
+pub fn paper_start_q() -> [f64; 2] {
+    let sim = tdyn_plant_sim::physics::Sim::new(&tdyn_plant_sim::physics::SimConfig::paper())
+        .expect("paper simulator");
+    let q = sim.q_rad();
+    [q[0], q[1]]
+}
+
+/// Whether process `pid` still exists and is not a zombie.
+pub fn pid_alive(pid: i32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        // Field 3 (after the parenthesised name) is the state; Z = zombie, X = dead.
+        Ok(stat) => stat
+            .rsplit_once(')')
+            .and_then(|(_, rest)| rest.split_whitespace().next())
+            .is_some_and(|s| s != "Z" && s != "X"),
+        Err(_) => false,
+    }
+}
+
+/// Direct children of `pid` (from /proc), with their command names.
+pub fn children_of(pid: i32) -> Vec<(i32, String)> {
+    let mut out = Vec::new();
+    let Ok(entries) = std::fs::read_dir("/proc") else {
+        return out;
+    };
+    for e in entries.flatten() {
+        let Ok(child) = e.file_name().to_string_lossy().parse::<i32>() else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{child}/stat")) else {
+            continue;
+        };
+        let Some((head, rest)) = stat.rsplit_once(')') else {
+            continue;
+        };
+        let name = head.split_once('(').map_or("", |(_, n)| n).to_string();
+        let ppid = rest.split_whitespace().nth(1).and_then(|p| p.parse().ok());
+        if ppid == Some(pid) {
+            out.push((child, name));
+        }
+    }
+    out
+}

@@ -141,3 +141,83 @@ fn controller_without_plant_waits_says_so_and_gives_up() {
         "says what to do: {err}"
     );
 }
+
+#[test]
+fn zero_length_link_names_the_key_in_both_processes() {
+    let sb = Sandbox::new("zerolink");
+    let cases = [
+        (
+            "plant-sim",
+            "[plant.arm]                 # true arm (the paper's Fig. 3)\nlink_length_m = [2.0, 2.0]",
+            "[plant.arm]\nlink_length_m = [2.0, 0.0]",
+            "plant.arm.link_length_m[1]",
+        ),
+        (
+            "controller",
+            "[controller.model]          # the controller's estimate of the arm (here: exact)\nlink_length_m = [2.0, 2.0]",
+            "[controller.model]\nlink_length_m = [0.0, 2.0]",
+            "controller.model.link_length_m[0]",
+        ),
+    ];
+    for (bin, old, new, key) in cases {
+        let text = tdyn_tests::edit(&paper_scenario(), old, new);
+        let path = sb.write("zerolink.toml", &text);
+        let (code, err) = stderr_of(&sb, bin, &["--scenario", path.to_str().unwrap(), "--check"]);
+        assert_eq!(code, 2, "{bin}: {err}");
+        assert!(
+            err.contains("zerolink.toml") && err.contains(key) && err.contains("must be > 0 m"),
+            "{bin}: message should name the file, {key} and what is expected: {err}"
+        );
+        assert!(!err.contains("panicked"), "{err}");
+        // `tdyn run` validates both sides before starting anything.
+        let (code, err) = stderr_of(&sb, "tdyn", &["run", "--scenario", path.to_str().unwrap()]);
+        assert_eq!(code, 2, "tdyn run: {err}");
+        assert!(err.contains(key), "tdyn run names {key}: {err}");
+    }
+}
+
+/// Ten times the numerator of Eq. 19: the contact loop is unstable against the expected
+/// environment. The controller refuses to start (with or without `--check`) and prints the
+/// roots; `--allow-unstable` lets it through.
+#[test]
+fn unstable_compensator_is_refused_with_its_roots_unless_allowed() {
+    let sb = Sandbox::new("unstable");
+    let text = tdyn_tests::edit(
+        &paper_scenario(),
+        "h_num = [0.0640, 2.5600, 25.600]",
+        "h_num = [0.640, 25.600, 256.00]",
+    );
+    let path = sb.write("unstable.toml", &text);
+    let p = path.to_str().unwrap();
+    for args in [&["--scenario", p, "--check"][..], &["--scenario", p][..]] {
+        let (code, err) = stderr_of(&sb, "controller", args);
+        assert_eq!(code, 2, "{args:?}: {err}");
+        assert!(
+            err.contains("unstable.toml") && err.contains("controller.axes.z"),
+            "names the file and the axis key: {err}"
+        );
+        assert!(
+            err.contains("unstable")
+                && err.contains("roots of G D + E N: [")
+                && err.contains("largest |z|"),
+            "gives the roots: {err}"
+        );
+        assert!(
+            err.contains("allow_unstable"),
+            "says how to override for a study: {err}"
+        );
+        assert!(
+            !err.contains("waiting for joint_state"),
+            "refused before touching the bus: {err}"
+        );
+    }
+    let mut cmd = sb.command("controller");
+    cmd.args(["--scenario", p, "--check", "--allow-unstable"]);
+    let o = run_with_timeout(cmd, Duration::from_secs(60));
+    assert!(
+        o.status.success(),
+        "--allow-unstable passes --check: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(String::from_utf8_lossy(&o.stdout).contains("configuration is valid"));
+}
