@@ -47,6 +47,9 @@ pub struct LoopSummary {
     pub stale_cycles: u64,
     /// Joint states that arrived but were never used (overwritten by a newer one).
     pub skipped_states: u64,
+    /// Releases of the controller's own clock skipped because it woke a period or more late
+    /// (`tick = "timer"`; counted in `deadline_misses` too).
+    pub skipped_releases: u64,
     /// Times safe mode was entered.
     pub safe_entries: u64,
     /// Cycles in safe mode.

@@ -216,6 +216,7 @@ pub fn run(cfg: &Validated, opts: &RunOptions) -> Result<RunRecord, RunError> {
     let mut consecutive = 0u64;
     let mut max_consecutive = 0u64;
     let mut skipped_states = 0u64;
+    let mut skipped_releases = 0u64;
     let mut near_singular = 0u64;
     let mut seen_flags = 0u32;
     let mut status_seq = 0u64;
@@ -290,11 +291,15 @@ pub fn run(cfg: &Validated, opts: &RunOptions) -> Result<RunRecord, RunError> {
                     code: 0,
                     cycle,
                 });
-                task_cycle += 1;
+                if tick == Tick::State {
+                    task_cycle += 1;
+                }
             } else if cycle > 0 {
                 let gap = s.seq - last_state_seq;
                 skipped_states += gap - 1;
-                task_cycle += gap;
+                if tick == Tick::State {
+                    task_cycle += gap;
+                }
             }
             last_state_seq = s.seq;
             match check_state(&s, &limits) {
@@ -304,9 +309,15 @@ pub fn run(cfg: &Validated, opts: &RunOptions) -> Result<RunRecord, RunError> {
                 }
                 Some(r) => fault = fault.or(Some(r)),
             }
-        } else if cycle > 0 {
+        } else if cycle > 0 && tick == Tick::State {
+            task_cycle += 1;
+        }
+        // Task time: with its own clock the controller counts releases (skipped ones too);
+        // released by states, it follows the plant's sequence numbers.
+        if tick == Tick::Timer && cycle > 0 {
             task_cycle += 1 + skipped;
         }
+        skipped_releases += skipped;
         let mut force_ok = false;
         if let Some(f) = new_force {
             if let Some(prev) = last_force_seq
@@ -516,6 +527,7 @@ pub fn run(cfg: &Validated, opts: &RunOptions) -> Result<RunRecord, RunError> {
         max_consecutive_misses: max_consecutive,
         stale_cycles: sup.stale_cycles_total(),
         skipped_states,
+        skipped_releases,
         safe_entries: sup.safe_entries(),
         safe_cycles: sup.safe_cycles(),
         saturated: c.saturated,

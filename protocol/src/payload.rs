@@ -297,7 +297,7 @@ mod tests {
     fn payload_sizes_have_no_hidden_padding() {
         assert_eq!(
             core::mem::size_of::<JointState>(),
-            8 + 8 + 4 + 4 + 64 + 64 + 4 + 4
+            8 + 8 + 4 + 4 + 64 + 64 + 64 + 4 + 4
         );
         assert_eq!(
             core::mem::size_of::<JointTorque>(),

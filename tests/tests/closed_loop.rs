@@ -159,11 +159,16 @@ fn realtime_short_scenario_tracks_force_and_runs_every_cycle() {
     let s = summary(&out);
     let c = &s["controller"];
     let cycles = c["cycles"].as_u64().unwrap();
+    let skipped = c["skipped_releases"].as_u64().unwrap();
     let misses = c["deadline_misses"].as_u64().unwrap();
-    // Every scheduled release either ran or was counted as skipped (a miss).
+    // Every release of the 3 s task either ran a cycle or was counted as skipped (and a miss).
     assert!(
-        cycles + misses >= 2999,
-        "cycles {cycles} + misses {misses} cover the 3000 releases"
+        cycles + skipped >= 3000 && cycles <= 3000,
+        "cycles {cycles} + skipped releases {skipped} account for the 3000 releases"
+    );
+    assert!(
+        misses >= skipped,
+        "skipped releases count as deadline misses"
     );
     assert!(cycles > 2000, "the loop ran: {cycles} cycles");
     let csv = Csv::read(&out.join("run.csv"));
