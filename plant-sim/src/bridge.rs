@@ -81,7 +81,8 @@ pub struct RunnerOptions {
 pub struct PlantSummary {
     /// Cycles run.
     pub cycles: u64,
-    /// Cycles without a fresh torque.
+    /// Cycles without a fresh torque while a controller was connected (the wait for the first
+    /// command and the time after a stopped command do not count).
     pub missed_torques: u64,
     /// Longest run of consecutive missed torques.
     pub max_consecutive_missed: u64,
@@ -189,6 +190,9 @@ impl TorqueKeeper {
                 self.missed_run = 0;
                 self.last_tau = t.tau_nm;
             }
+            // No controller yet, or it said it stopped: nothing is missing (the safe torque
+            // holds the arm either way).
+            None if self.last_seq.is_none() || self.controller_stopped => {}
             None => {
                 self.missed += 1;
                 self.missed_run += 1;

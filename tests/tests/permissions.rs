@@ -244,8 +244,8 @@ fn other_users_controller_is_refused_and_the_plant_accepts_no_torque() {
             s.rejected_torques,
             s.safe_entries
         ),
-        (s.cycles, s.cycles, 0, 0),
-        "the plant never got a torque and kept its safe torque"
+        (s.cycles, 0, 0, 0),
+        "the plant never got a torque (so missed none: no controller ever connected) and kept its safe torque"
     );
     assert_eq!(
         st2.code(),
