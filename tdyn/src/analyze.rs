@@ -800,13 +800,7 @@ fn bode_plot(l: &ContactLoop, x: &AxisAnalysis, path: &Path) -> PlotResult {
                 ))
                 .legend(|(x, y)| Circle::new((x + 10, y), 5, BLACK.filled()));
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .label_font(("sans-serif", 16))
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .draw()?;
+        crate::plots::legend(&mut chart, SeriesLabelPosition::LowerRight, 16)?;
     }
     root.present()?;
     Ok(())
@@ -897,27 +891,21 @@ fn step_plot(l: &ContactLoop, x: &AxisAnalysis, path: &Path) -> PlotResult {
         .label_style(("sans-serif", 16))
         .axis_desc_style(("sans-serif", 18))
         .draw()?;
-    chart
-        .draw_series(LineSeries::new(
-            resp.t_s.iter().copied().zip(resp.f_n.iter().copied()),
-            BLUE.stroke_width(3),
-        ))?
-        .label("sensed f_s")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.stroke_width(3)));
-    chart
-        .draw_series(LineSeries::new(
-            [(0.0, STEP_FORCE_N), (t_end, STEP_FORCE_N)],
-            RED.stroke_width(1),
-        ))?
-        .label("desired f_d")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED.stroke_width(1)));
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .label_font(("sans-serif", 16))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()?;
+    crate::plots::line(
+        &mut chart,
+        resp.t_s.iter().copied().zip(resp.f_n.iter().copied()),
+        BLUE,
+        3,
+        "sensed f_s",
+    )?;
+    crate::plots::line(
+        &mut chart,
+        [(0.0, STEP_FORCE_N), (t_end, STEP_FORCE_N)],
+        RED,
+        1,
+        "desired f_d",
+    )?;
+    crate::plots::legend(&mut chart, SeriesLabelPosition::UpperRight, 16)?;
     let mm = 1000.0;
     let (x_lo, x_hi) = span(resp.x_m.iter().map(|v| v * mm).chain([0.0]), 0.05, 1e-9);
     let mut chart = ChartBuilder::on(&panels[1])
@@ -952,13 +940,7 @@ fn step_plot(l: &ContactLoop, x: &AxisAnalysis, path: &Path) -> PlotResult {
                 RGBColor(0, 140, 0).stroke_width(2),
             )
         });
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .label_font(("sans-serif", 16))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()?;
+    crate::plots::legend(&mut chart, SeriesLabelPosition::UpperRight, 16)?;
     root.present()?;
     Ok(())
 }

@@ -31,7 +31,53 @@ fn range(vals: impl Iterator<Item = f64>, pad: f64) -> (f64, f64) {
     (lo - pad * span, hi + pad * span)
 }
 
-type PlotResult = Result<(), Box<dyn std::error::Error>>;
+/// Result of drawing a picture.
+pub type PlotResult = Result<(), Box<dyn std::error::Error>>;
+
+/// Draws `points` as a labelled line of `color` and `width` px (with its legend entry).
+pub fn line<'a, DB, X, Y>(
+    chart: &mut ChartContext<'a, DB, Cartesian2d<X, Y>>,
+    points: impl IntoIterator<Item = (f64, f64)>,
+    color: RGBColor,
+    width: u32,
+    label: &str,
+) -> PlotResult
+where
+    DB: DrawingBackend + 'a,
+    DB::ErrorType: 'static,
+    X: Ranged<ValueType = f64>,
+    Y: Ranged<ValueType = f64>,
+{
+    chart
+        .draw_series(LineSeries::new(points, color.stroke_width(width)))?
+        .label(label)
+        .legend(move |(x, y)| {
+            PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(width))
+        });
+    Ok(())
+}
+
+/// Draws the legend of `chart` at `position` in `font_px` text.
+pub fn legend<'a, DB, X, Y>(
+    chart: &mut ChartContext<'a, DB, Cartesian2d<X, Y>>,
+    position: SeriesLabelPosition,
+    font_px: u32,
+) -> PlotResult
+where
+    DB: DrawingBackend + 'a,
+    DB::ErrorType: 'static,
+    X: Ranged<ValueType = f64>,
+    Y: Ranged<ValueType = f64>,
+{
+    chart
+        .configure_series_labels()
+        .position(position)
+        .label_font(("sans-serif", font_px))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()?;
+    Ok(())
+}
 
 /// `force.png`: f_z and f_d_z over time.
 pub fn force_plot(rec: &RunRecord, path: &Path) -> PlotResult {
@@ -56,27 +102,21 @@ pub fn force_plot(rec: &RunRecord, path: &Path) -> PlotResult {
         .label_style(("sans-serif", 18))
         .axis_desc_style(("sans-serif", 20))
         .draw()?;
-    chart
-        .draw_series(LineSeries::new(
-            rec.rows.iter().map(|r| (r.t_s, r.f_d_n[1])),
-            ShapeStyle::from(&RED).stroke_width(2),
-        ))?
-        .label("desired f_d,z")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED.stroke_width(2)));
-    chart
-        .draw_series(LineSeries::new(
-            rec.rows.iter().map(|r| (r.t_s, r.f_n[1])),
-            ShapeStyle::from(&BLUE).stroke_width(2),
-        ))?
-        .label("sensed f_z")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.stroke_width(2)));
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::LowerRight)
-        .label_font(("sans-serif", 18))
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()?;
+    line(
+        &mut chart,
+        rec.rows.iter().map(|r| (r.t_s, r.f_d_n[1])),
+        RED,
+        2,
+        "desired f_d,z",
+    )?;
+    line(
+        &mut chart,
+        rec.rows.iter().map(|r| (r.t_s, r.f_n[1])),
+        BLUE,
+        2,
+        "sensed f_z",
+    )?;
+    legend(&mut chart, SeriesLabelPosition::LowerRight, 18)?;
     root.present()?;
     Ok(())
 }
@@ -122,34 +162,22 @@ pub fn trajectory_plot(rec: &RunRecord, env: &EnvironmentConfig, path: &Path) ->
         .map(|i| env.y_min_m + (env.y_max_m - env.y_min_m) * i as f64 / n as f64)
         .map(|y| (y, env.surface.height_m(y) * mm))
         .collect();
-    chart
-        .draw_series(LineSeries::new(
-            surface,
-            ShapeStyle::from(&BLACK).stroke_width(3),
-        ))?
-        .label("surface z_s(y)")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(3)));
-    chart
-        .draw_series(LineSeries::new(
-            rec.rows.iter().map(|r| (r.x_d_m[0], r.x_d_m[1] * mm)),
-            ShapeStyle::from(&RED).stroke_width(1),
-        ))?
-        .label("desired (y_d, z_d)")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED.stroke_width(1)));
-    chart
-        .draw_series(LineSeries::new(
-            rec.rows.iter().map(|r| (r.x_m[0], r.x_m[1] * mm)),
-            ShapeStyle::from(&BLUE).stroke_width(2),
-        ))?
-        .label("tip (y, z)")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.stroke_width(2)));
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::LowerLeft)
-        .label_font(("sans-serif", 18))
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()?;
+    line(&mut chart, surface, BLACK, 3, "surface z_s(y)")?;
+    line(
+        &mut chart,
+        rec.rows.iter().map(|r| (r.x_d_m[0], r.x_d_m[1] * mm)),
+        RED,
+        1,
+        "desired (y_d, z_d)",
+    )?;
+    line(
+        &mut chart,
+        rec.rows.iter().map(|r| (r.x_m[0], r.x_m[1] * mm)),
+        BLUE,
+        2,
+        "tip (y, z)",
+    )?;
+    legend(&mut chart, SeriesLabelPosition::LowerLeft, 18)?;
     root.present()?;
     Ok(())
 }
