@@ -3,6 +3,7 @@
 //! - [`Manipulator`]: the trait the control law and the plant are written against, with the
 //!   number of joints `N` as a const generic (task space has `N` axes too, as in the paper).
 //! - [`TwoLinkPlanar`] ([`planar2`]): the paper's planar two-link arm in the y-z plane.
+//! - [`arm::Arm`]: arms with a run-time number of joints (URDF), in fixed-capacity types.
 //! - [`surface::SurfaceConfig`]: the surface profile `z_s(y)` (Eq. 17): the plant's truth,
 //!   and the controller's geometry feedforward when the surface is roughly known.
 //!
@@ -11,6 +12,7 @@
 //! its own [`TwoLinkParams`], so a model mismatch is one config change.
 #![warn(missing_docs)]
 
+pub mod arm;
 pub mod planar2;
 pub mod surface;
 
