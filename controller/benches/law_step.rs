@@ -6,8 +6,8 @@ use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use tdyn_analysis::{Discretization, SosFilter};
-use tdyn_controller::law::{LawConfig, Measurement, TargetDynamicsLaw};
-use tdyn_controller::task::Setpoint;
+use tdyn_controller::core::law::{LawConfig, Measurement, TargetDynamicsLaw};
+use tdyn_controller::core::task::Setpoint;
 use tdyn_model::{Elbow, JointVec, TaskVec, TwoLinkParams, TwoLinkPlanar};
 
 fn law_with(h_z: SosFilter) -> TargetDynamicsLaw<TwoLinkPlanar, 2> {
@@ -25,12 +25,10 @@ fn law_with(h_z: SosFilter) -> TargetDynamicsLaw<TwoLinkPlanar, 2> {
 fn bench(c: &mut Criterion) {
     let model = TwoLinkPlanar::new(TwoLinkParams::paper()).unwrap();
     let q0 = model.inverse_kinematics([2.3, -0.0001], Elbow::Up).unwrap();
-    let sp = Setpoint {
-        x_m: [2.3, 0.0],
-        xd_m_s: [0.1, 0.0],
-        xdd_m_s2: [0.0; 2],
-        f_n: [0.0, -100.0],
-    };
+    let mut sp = Setpoint::zero();
+    sp.x_m[0] = 2.3;
+    sp.xd_m_s[0] = 0.1;
+    sp.f_n[1] = -100.0;
     let eq19 = SosFilter::design(
         &[0.064, 2.56, 25.6],
         &[1.0, 160.0, 0.0],

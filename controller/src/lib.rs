@@ -1,25 +1,18 @@
 //! The tdyn controller.
 //!
-//! Pure core (no clocks, IPC, threads or files; never allocates in a cycle):
-//! - [`law`]: computed torque with high-order target dynamics (SPEC section 1).
-//! - [`task`]: setpoint trajectories from the scenario's segments, and the resume blend.
-//! - [`safety`]: input validation and the run/safe mode supervisor.
-//! - [`conditioning`]: torque NaN check, saturation and rate limit.
-//!
-//! Around it:
+//! - [`core`]: the pure core: input tracker, supervisor, task, law (computed torque with
+//!   high-order target dynamics, SPEC section 1) and torque conditioning. No clocks, IPC,
+//!   threads or files; never allocates in a cycle.
 //! - [`config`]: the scenario file's controller tables, parsed and validated once.
-//! - [`record`]: the per-cycle run record (preallocated, written at exit).
+//! - [`record`]: the per-cycle run record, streamed through a lock-free ring to a file.
 //! - [`shell`]: the hard-periodic loop over iceoryx2 (`tick = "timer"` or `"state"`).
 #![warn(missing_docs)]
 
-pub mod conditioning;
 pub mod config;
-pub mod law;
+pub mod core;
 pub mod record;
-pub mod safety;
 pub mod shell;
-pub mod task;
 
 pub use config::{ConfigError, Tick, Validated};
 pub use record::{LoopSummary, RecordRow, RunRecord};
-pub use shell::{RunError, RunOptions, run};
+pub use shell::{RunError, RunOptions, RunOutcome, run};

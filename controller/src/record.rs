@@ -1,11 +1,27 @@
-//! The run record: one row per control cycle, kept in memory preallocated for the whole
-//! task (so recording never allocates in the loop) and written once at exit with bincode.
-//! `tdyn run` turns it into `run.csv` and `summary.json`.
+//! The run record: one row per control cycle, streamed to a file while the controller runs.
+//!
+//! The loop never writes: it pushes each row into a preallocated lock-free ring
+//! ([`rtrb`], single producer, single consumer) and a normal-priority writer thread drains it
+//! into the file. So a record is bounded in memory whatever the task's length, a full ring
+//! drops rows (counted) instead of stalling the loop, and a bad `--record` path fails at start,
+//! not after the task. `tdyn run` turns a record into `run.csv` and `summary.json`.
+//!
+//! File format: 8 magic bytes `TDYNREC2`, the [`RecordHeader`] (bincode), then items, each a
+//! tag byte and its bincode body: [`RecordRow`]s (tag 1) and, last, the [`LoopSummary`]
+//! (tag 2). A record without the summary is from a controller that died mid-run; it still
+//! reads, with [`RunRecord::complete`] false.
+
+use std::io::{BufReader, BufWriter, Read, Write};
+use std::path::{Path, PathBuf};
+use std::thread::JoinHandle;
 
 use serde::{Deserialize, Serialize};
 use tdyn_protocol::Figures;
 
-/// One control cycle as the controller saw it.
+use crate::core::types::{MAX_AXES, MAX_JOINTS};
+
+/// One control cycle as the controller saw it. Entries beyond the arm's `dof` (joint arrays)
+/// or the task's `axes` (task arrays) are zero.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct RecordRow {
     /// Task time [s].
@@ -17,21 +33,25 @@ pub struct RecordRow {
     /// `command_flags` bits of the published torque.
     pub flags: u32,
     /// Joint positions [rad].
-    pub q_rad: [f64; 2],
+    pub q_rad: [f64; MAX_JOINTS],
     /// Joint velocities [rad/s].
-    pub qd_rad_s: [f64; 2],
-    /// Tip position [m] (y, z).
-    pub x_m: [f64; 2],
-    /// Desired tip position [m].
-    pub x_d_m: [f64; 2],
-    /// Sensed force [N].
-    pub f_n: [f64; 2],
-    /// Desired force [N].
-    pub f_d_n: [f64; 2],
+    pub qd_rad_s: [f64; MAX_JOINTS],
+    /// Task-space position of the tool, per task axis [m or rad].
+    pub x_m: [f64; MAX_AXES],
+    /// Desired task-space position [m or rad].
+    pub x_d_m: [f64; MAX_AXES],
+    /// Sensed force per task axis [N or N m].
+    pub f_n: [f64; MAX_AXES],
+    /// Desired force per task axis [N or N m].
+    pub f_d_n: [f64; MAX_AXES],
     /// Published torque [N m].
-    pub tau_nm: [f64; 2],
-    /// Compensator output `H * fc` [m/s^2].
-    pub h_out: [f64; 2],
+    pub tau_nm: [f64; MAX_JOINTS],
+    /// Compensator output `H * fc` per task axis.
+    pub h_out: [f64; MAX_AXES],
+    /// Tool position, world coordinates [m].
+    pub tool_position_m: [f64; 3],
+    /// Orientation error, world axes [rad].
+    pub rot_err_rad: [f64; 3],
 }
 
 /// Loop figures of a run (SPEC section 5), as measured by the controller.
@@ -62,6 +82,16 @@ pub struct LoopSummary {
     pub non_finite_torques: u64,
     /// Cycles with a near-singular Jacobian.
     pub near_singular: u64,
+    /// Times the rate limit restarted from the plant's applied torque.
+    pub reseeds: u64,
+    /// Samples of another plant instance, refused.
+    pub foreign_samples: u64,
+    /// Plant instances followed after the first.
+    pub plant_restarts: u64,
+    /// Publishes and waits that failed.
+    pub bus_errors: u64,
+    /// The task ended in run mode (it never ran, or ended in safe mode: false).
+    pub completed_in_run: bool,
     /// Wake-up latency.
     pub wake_latency: Figures,
     /// Compute time (release to publish).
@@ -78,7 +108,24 @@ pub struct LoopSummary {
     pub rt_priority: Option<i32>,
 }
 
-/// What a run leaves behind.
+/// What a record says about its run before the first row.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct RecordHeader {
+    /// Scenario name.
+    pub scenario: String,
+    /// Control period [s].
+    pub period_s: f64,
+    /// `timer` or `state`.
+    pub tick: String,
+    /// Whether the plant ran in lockstep.
+    pub plant_lockstep: bool,
+    /// Joints of the arm (entries of the joint arrays in use).
+    pub dof: usize,
+    /// Task axis names (entries of the task arrays in use).
+    pub axes: Vec<String>,
+}
+
+/// A whole record, as read back.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct RunRecord {
     /// Scenario name.
@@ -89,12 +136,18 @@ pub struct RunRecord {
     pub tick: String,
     /// Whether the plant ran in lockstep.
     pub plant_lockstep: bool,
-    /// Rows, one per cycle (up to the preallocated capacity).
+    /// Joints of the arm.
+    pub dof: usize,
+    /// Task axis names.
+    pub axes: Vec<String>,
+    /// Rows, one per cycle.
     pub rows: Vec<RecordRow>,
-    /// Rows that did not fit the preallocated capacity.
+    /// Rows the writer could not keep up with (dropped, counted).
     pub rows_dropped: u64,
     /// Loop figures.
     pub summary: LoopSummary,
+    /// The summary was written: the controller ended normally.
+    pub complete: bool,
 }
 
 /// Errors writing or reading a record file.
@@ -119,43 +172,191 @@ pub enum RecordError {
 }
 
 /// Magic bytes and version at the head of a record file.
-const MAGIC: &[u8; 8] = b"TDYNREC1";
+const MAGIC: &[u8; 8] = b"TDYNREC2";
+const TAG_ROW: u8 = 1;
+const TAG_SUMMARY: u8 = 2;
 
-impl RunRecord {
-    /// Writes the record to `path` (bincode, after an 8-byte magic).
-    pub fn write(&self, path: &std::path::Path) -> Result<(), RecordError> {
-        let p = path.display().to_string();
-        let mut bytes = MAGIC.to_vec();
-        let body =
-            bincode::serde::encode_to_vec(self, bincode::config::standard()).map_err(|e| {
-                RecordError::Format {
-                    path: p.clone(),
-                    detail: e.to_string(),
-                }
-            })?;
-        bytes.extend_from_slice(&body);
-        std::fs::write(path, bytes).map_err(|source| RecordError::Io { path: p, source })
+/// Rows the ring holds: 4 s at 1 kHz, far beyond any writer hiccup.
+pub const RING_ROWS: usize = 4096;
+
+fn encode<T: Serialize>(w: &mut impl Write, v: &T) -> Result<(), String> {
+    bincode::serde::encode_into_std_write(v, w, bincode::config::standard())
+        .map(|_| ())
+        .map_err(|e| e.to_string())
+}
+
+/// The loop's end of the record: pushing never blocks or allocates.
+#[derive(Debug)]
+pub struct RecordSink {
+    producer: rtrb::Producer<RecordRow>,
+    dropped: u64,
+}
+
+impl RecordSink {
+    /// Hands one row to the writer; a full ring drops it (counted).
+    pub fn push(&mut self, row: RecordRow) {
+        if self.producer.push(row).is_err() {
+            self.dropped += 1;
+        }
     }
 
-    /// Reads a record written by [`RunRecord::write`].
-    pub fn read(path: &std::path::Path) -> Result<RunRecord, RecordError> {
+    /// Rows dropped so far.
+    pub fn dropped(&self) -> u64 {
+        self.dropped
+    }
+}
+
+/// The writer thread and its file.
+#[derive(Debug)]
+pub struct RecordWriter {
+    path: PathBuf,
+    thread: Option<JoinHandle<Result<BufWriter<std::fs::File>, String>>>,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+impl RecordWriter {
+    /// Creates `path` now (so a bad path fails before the run) with `header`, and starts the
+    /// writer thread. Call before the real-time setup: the thread must run at normal
+    /// priority, unpinned.
+    pub fn start(
+        path: &Path,
+        header: &RecordHeader,
+    ) -> Result<(RecordWriter, RecordSink), RecordError> {
         let p = path.display().to_string();
-        let bytes = std::fs::read(path).map_err(|source| RecordError::Io {
+        let file = std::fs::File::create(path).map_err(|source| RecordError::Io {
             path: p.clone(),
             source,
         })?;
-        if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
-            return Err(RecordError::Format {
-                path: p,
-                detail: "bad magic".into(),
-            });
-        }
-        let (rec, _) =
-            bincode::serde::decode_from_slice(&bytes[MAGIC.len()..], bincode::config::standard())
-                .map_err(|e| RecordError::Format {
-                path: p,
-                detail: e.to_string(),
+        let mut out = BufWriter::new(file);
+        out.write_all(MAGIC).map_err(|source| RecordError::Io {
+            path: p.clone(),
+            source,
+        })?;
+        encode(&mut out, header).map_err(|detail| RecordError::Format {
+            path: p.clone(),
+            detail,
+        })?;
+        let (producer, mut consumer) = rtrb::RingBuffer::new(RING_ROWS);
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let done = stop.clone();
+        let thread = std::thread::Builder::new()
+            .name("tdyn-ctrl-record".into())
+            .spawn(move || -> Result<BufWriter<std::fs::File>, String> {
+                loop {
+                    let finished = done.load(std::sync::atomic::Ordering::Acquire);
+                    while let Ok(row) = consumer.pop() {
+                        out.write_all(&[TAG_ROW]).map_err(|e| e.to_string())?;
+                        encode(&mut out, &row)?;
+                    }
+                    if finished {
+                        return Ok(out);
+                    }
+                    std::thread::sleep(std::time::Duration::from_millis(20));
+                }
+            })
+            .map_err(|source| RecordError::Io { path: p, source })?;
+        Ok((
+            RecordWriter {
+                path: path.to_path_buf(),
+                thread: Some(thread),
+                stop,
+            },
+            RecordSink {
+                producer,
+                dropped: 0,
+            },
+        ))
+    }
+
+    /// Drains the ring, appends the summary and closes the file.
+    pub fn finish(mut self, summary: &LoopSummary, dropped: u64) -> Result<(), RecordError> {
+        let p = self.path.display().to_string();
+        self.stop.store(true, std::sync::atomic::Ordering::Release);
+        let mut out = self
+            .thread
+            .take()
+            .map(|t| t.join())
+            .ok_or_else(|| RecordError::Format {
+                path: p.clone(),
+                detail: "writer already finished".into(),
+            })?
+            .map_err(|_| RecordError::Format {
+                path: p.clone(),
+                detail: "the writer thread panicked".into(),
+            })?
+            .map_err(|detail| RecordError::Format {
+                path: p.clone(),
+                detail,
             })?;
+        let io = |source| RecordError::Io {
+            path: p.clone(),
+            source,
+        };
+        out.write_all(&[TAG_SUMMARY]).map_err(io)?;
+        encode(&mut out, &(summary, dropped)).map_err(|detail| RecordError::Format {
+            path: p.clone(),
+            detail,
+        })?;
+        out.flush().map_err(|source| RecordError::Io {
+            path: p.clone(),
+            source,
+        })
+    }
+}
+
+impl RunRecord {
+    /// Reads a record written by [`RecordWriter`]. A record cut short (the controller died)
+    /// reads up to its last whole row, with `complete` false.
+    pub fn read(path: &Path) -> Result<RunRecord, RecordError> {
+        let p = path.display().to_string();
+        let file = std::fs::File::open(path).map_err(|source| RecordError::Io {
+            path: p.clone(),
+            source,
+        })?;
+        let mut r = BufReader::new(file);
+        let fmt = |detail: String| RecordError::Format {
+            path: p.clone(),
+            detail,
+        };
+        let mut magic = [0u8; 8];
+        r.read_exact(&mut magic)
+            .map_err(|_| fmt("too short".into()))?;
+        if &magic != MAGIC {
+            return Err(fmt(
+                "bad magic: not written by this tdyn version's controller".into(),
+            ));
+        }
+        let cfg = bincode::config::standard();
+        let header: RecordHeader =
+            bincode::serde::decode_from_std_read(&mut r, cfg).map_err(|e| fmt(e.to_string()))?;
+        let mut rec = RunRecord {
+            scenario: header.scenario,
+            period_s: header.period_s,
+            tick: header.tick,
+            plant_lockstep: header.plant_lockstep,
+            dof: header.dof,
+            axes: header.axes,
+            ..RunRecord::default()
+        };
+        let mut tag = [0u8; 1];
+        while r.read_exact(&mut tag).is_ok() {
+            match tag[0] {
+                TAG_ROW => match bincode::serde::decode_from_std_read(&mut r, cfg) {
+                    Ok(row) => rec.rows.push(row),
+                    Err(_) => break,
+                },
+                TAG_SUMMARY => {
+                    let (summary, dropped): (LoopSummary, u64) =
+                        bincode::serde::decode_from_std_read(&mut r, cfg)
+                            .map_err(|e| fmt(e.to_string()))?;
+                    rec.summary = summary;
+                    rec.rows_dropped = dropped;
+                    rec.complete = true;
+                    break;
+                }
+                other => return Err(fmt(format!("unknown item tag {other}"))),
+            }
+        }
         Ok(rec)
     }
 }
@@ -165,32 +366,57 @@ mod tests {
     use super::*;
 
     #[test]
-    fn record_round_trips_through_a_file() {
-        let mut rec = RunRecord {
-            scenario: "t".into(),
-            period_s: 1e-3,
-            tick: "state".into(),
-            ..Default::default()
-        };
-        rec.rows.push(RecordRow {
-            t_s: 0.5,
-            state_seq: 7,
-            f_n: [0.0, -99.5],
-            ..Default::default()
-        });
-        rec.summary.cycles = 1;
+    fn record_streams_through_a_file_and_a_cut_one_still_reads() {
         let dir = std::env::temp_dir().join(format!("tdyn-rec-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("r.bin");
-        rec.write(&path).unwrap();
-        assert_eq!(RunRecord::read(&path).unwrap(), rec);
-        std::fs::write(&path, b"garbage").unwrap();
+        let header = RecordHeader {
+            scenario: "t".into(),
+            period_s: 1e-3,
+            tick: "state".into(),
+            plant_lockstep: true,
+            dof: 2,
+            axes: vec!["y".into(), "z".into()],
+        };
+        let (writer, mut sink) = RecordWriter::start(&path, &header).unwrap();
+        for k in 0..10_000u64 {
+            let mut row = RecordRow {
+                t_s: k as f64 * 1e-3,
+                state_seq: k,
+                ..Default::default()
+            };
+            row.f_n[1] = -99.5;
+            sink.push(row);
+            if k % 1000 == 0 {
+                std::thread::sleep(std::time::Duration::from_millis(30));
+            }
+        }
+        let summary = LoopSummary {
+            cycles: 10_000,
+            ..Default::default()
+        };
+        writer.finish(&summary, sink.dropped()).unwrap();
+        let rec = RunRecord::read(&path).unwrap();
+        assert!(rec.complete);
+        assert_eq!(rec.rows.len() as u64 + rec.rows_dropped, 10_000);
+        assert_eq!(rec.summary.cycles, 10_000);
+        assert_eq!(rec.axes, vec!["y", "z"]);
+        assert_eq!(rec.rows[5].f_n[1], -99.5);
+        // Cut in the middle of the rows: what is whole still reads.
+        let bytes = std::fs::read(&path).unwrap();
+        std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+        let cut = RunRecord::read(&path).unwrap();
+        assert!(!cut.complete && !cut.rows.is_empty());
+        std::fs::write(&path, b"garbage!").unwrap();
         assert!(
             RunRecord::read(&path)
                 .unwrap_err()
                 .to_string()
                 .contains("not a tdyn record")
         );
+        // A path that cannot be written fails at start, before any run.
+        let bad = dir.join("no/such/dir/r.bin");
+        assert!(RecordWriter::start(&bad, &header).is_err());
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

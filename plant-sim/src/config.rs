@@ -3,7 +3,10 @@
 
 use serde::Deserialize;
 use tdyn_model::TwoLinkParams;
+use tdyn_protocol::MAX_DOF;
 use tdyn_rt::RtSettings;
+use tdyn_scenario::check::{self, per};
+use tdyn_scenario::{ConfigError, KeyError, parse_toml};
 
 use crate::physics::{EnvironmentConfig, SensorConfig, SimConfig, StartConfig};
 
@@ -11,7 +14,7 @@ use crate::physics::{EnvironmentConfig, SensorConfig, SimConfig, StartConfig};
 pub const PAPER_SCENARIO: &str = include_str!("../../deploy/scenarios/paper.toml");
 
 /// Who owns the clock.
-#[derive(Debug, Clone, Copy, Default, Deserialize, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, Default, Deserialize, PartialEq, Eq)]
 #[serde(rename_all = "lowercase")]
 pub enum Clock {
     /// Own 1 kHz absolute-deadline clock; applies the newest torque (zero-order hold).
@@ -31,26 +34,44 @@ impl Clock {
     }
 }
 
-/// `[plant.bridge]`: what the runner does when torques stop coming (any backend).
+impl core::str::FromStr for Clock {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Clock, String> {
+        match s {
+            "realtime" => Ok(Clock::Realtime),
+            "lockstep" => Ok(Clock::Lockstep),
+            other => Err(format!(
+                "unknown clock {other:?}: use \"realtime\" (own 1 kHz clock) or \"lockstep\" (wait for each torque)"
+            )),
+        }
+    }
+}
+
+/// `[plant.bridge]`: what the runner does with the torques it gets (any backend): its own
+/// limits, and what happens when torques stop coming.
 #[derive(Debug, Clone, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct BridgeConfig {
     /// Missed cycles during which the last torque is held; then the safe torque.
+    #[serde(default = "default_hold")]
     pub hold_cycles: u64,
     /// Safe torque `-damping * qd` per joint [N m s/rad] (a braked drive).
     pub safe_damping_nms_per_rad: Vec<f64>,
+    /// The plant's own torque limit per joint [N m]: whatever it is sent, it applies no more
+    /// (a drive's last line of defence).
+    pub tau_max_nm: Vec<f64>,
+    /// The plant's own rate limit per joint [N m/s].
+    pub tau_rate_max_nm_per_s: Vec<f64>,
     /// Publish plant_status every this many cycles.
+    #[serde(default = "default_status_every")]
     pub status_every_cycles: u64,
 }
 
-impl Default for BridgeConfig {
-    fn default() -> Self {
-        BridgeConfig {
-            hold_cycles: 20,
-            safe_damping_nms_per_rad: vec![60.0; 2],
-            status_every_cycles: 100,
-        }
-    }
+fn default_hold() -> u64 {
+    20
+}
+fn default_status_every() -> u64 {
+    100
 }
 
 /// `[plant]` of the scenario file.
@@ -77,7 +98,6 @@ pub struct PlantConfig {
     #[serde(default)]
     pub load_n: [f64; 2],
     /// Runner behaviour.
-    #[serde(default)]
     pub bridge: BridgeConfig,
     /// Real-time treatment of the plant thread.
     #[serde(default)]
@@ -101,17 +121,9 @@ pub struct PlantFile {
     pub task: Option<toml::Value>,
 }
 
-/// A plant configuration that cannot be used. Displays as `file: key: message`.
-#[derive(Debug, Clone, thiserror::Error, PartialEq)]
-#[error("{file}: {key}: {message}")]
-pub struct PlantConfigError {
-    /// File.
-    pub file: String,
-    /// Key path, e.g. `plant.environment.stiffness_n_per_m`.
-    pub key: String,
-    /// What is wrong and what is expected.
-    pub message: String,
-}
+/// Most RK4 substeps per period: 100 kHz at 1 kHz is plenty for any stiffness tdyn's
+/// validation accepts at that rate; more only burns the loop's time.
+pub const MAX_SUBSTEPS: u32 = 10_000;
 
 /// The validated plant configuration.
 #[derive(Debug, Clone)]
@@ -120,8 +132,14 @@ pub struct ValidatedPlant {
     pub raw: PlantConfig,
     /// The simulator's part.
     pub sim: SimConfig,
+    /// Joints of the arm.
+    pub dof: usize,
     /// Safe damping per joint.
-    pub safe_damping: [f64; 2],
+    pub safe_damping: [f64; MAX_DOF],
+    /// The plant's own torque limit per joint [N m].
+    pub tau_max_nm: [f64; MAX_DOF],
+    /// The plant's own rate limit per joint, as the largest change per period [N m].
+    pub tau_step_max_nm: [f64; MAX_DOF],
     /// Period [ns].
     pub period_ns: u64,
     /// Where it came from.
@@ -130,23 +148,18 @@ pub struct ValidatedPlant {
 
 impl ValidatedPlant {
     /// Parses and validates scenario `text` from `file`.
-    pub fn from_text(file: &str, text: &str) -> Result<ValidatedPlant, PlantConfigError> {
-        let parsed: PlantFile = toml::from_str(text).map_err(|e: toml::de::Error| {
-            let line = e
-                .span()
-                .map(|s| text[..s.start.min(text.len())].lines().count().max(1));
-            PlantConfigError {
-                file: line.map_or(file.to_string(), |l| format!("{file}:{l}")),
-                key: "parse".into(),
-                message: e.message().trim().to_string(),
-            }
-        })?;
+    pub fn from_text(file: &str, text: &str) -> Result<ValidatedPlant, ConfigError> {
+        let parsed: PlantFile = parse_toml(file, text)?;
         let p = parsed.plant;
-        let err = |key: String, message: String| PlantConfigError {
-            file: file.to_string(),
-            key,
-            message,
-        };
+        let at = |e: KeyError| e.in_file(file, "plant");
+        check::within("period_s", p.period_s, 1e-5, 0.1, "s (0.001 for 1 kHz)").map_err(at)?;
+        check::count(
+            "substeps",
+            u64::from(p.substeps),
+            1,
+            u64::from(MAX_SUBSTEPS),
+        )
+        .map_err(at)?;
         let sim = SimConfig {
             period_s: p.period_s,
             substeps: p.substeps,
@@ -156,36 +169,47 @@ impl ValidatedPlant {
             sensor: p.sensor,
             load_n: p.load_n,
         };
-        sim.validate()
-            .map_err(|e| err(format!("plant.{}", e.key), e.problem))?;
+        sim.validate().map_err(at)?;
+        let dof = 2;
         let b = &p.bridge;
-        if b.safe_damping_nms_per_rad.len() != 2 {
-            return Err(err(
-                "plant.bridge.safe_damping_nms_per_rad".into(),
-                format!(
-                    "expected 2 values [N m s/rad], one per joint, got {}",
-                    b.safe_damping_nms_per_rad.len()
-                ),
-            ));
-        }
-        for (i, d) in b.safe_damping_nms_per_rad.iter().enumerate() {
-            if !(d.is_finite() && *d >= 0.0) {
-                return Err(err(
-                    format!("plant.bridge.safe_damping_nms_per_rad[{i}]"),
-                    format!("must be >= 0 N m s/rad, got {d}"),
-                ));
-            }
-        }
-        if b.status_every_cycles == 0 {
-            return Err(err(
-                "plant.bridge.status_every_cycles".into(),
-                "must be at least 1".into(),
-            ));
-        }
-        p.rt.validate().map_err(|m| err("plant.rt".into(), m))?;
+        let bt = |e: KeyError| e.in_file(file, "plant.bridge");
+        check::count("hold_cycles", b.hold_cycles, 0, 1_000_000).map_err(bt)?;
+        check::count("status_every_cycles", b.status_every_cycles, 1, 1_000_000).map_err(bt)?;
+        let safe_damping = per(
+            "safe_damping_nms_per_rad",
+            &b.safe_damping_nms_per_rad,
+            dof,
+            "joint",
+            "N m s/rad",
+            check::non_negative,
+        )
+        .map_err(bt)?;
+        let tau_max_nm = per(
+            "tau_max_nm",
+            &b.tau_max_nm,
+            dof,
+            "joint",
+            "N m",
+            check::positive,
+        )
+        .map_err(bt)?;
+        let rate: [f64; MAX_DOF] = per(
+            "tau_rate_max_nm_per_s",
+            &b.tau_rate_max_nm_per_s,
+            dof,
+            "joint",
+            "N m/s",
+            check::positive,
+        )
+        .map_err(bt)?;
+        p.rt.validate()
+            .map_err(|m| ConfigError::new(file, "plant.rt", m))?;
         Ok(ValidatedPlant {
             period_ns: (p.period_s * 1e9).round() as u64,
-            safe_damping: [b.safe_damping_nms_per_rad[0], b.safe_damping_nms_per_rad[1]],
+            dof,
+            safe_damping,
+            tau_max_nm,
+            tau_step_max_nm: rate.map(|r| r * p.period_s),
             sim,
             raw: p,
             file: file.to_string(),
@@ -221,5 +245,23 @@ mod tests {
         let text = PAPER_SCENARIO.replacen("substeps = 10", "substeps = 1", 1);
         let e = ValidatedPlant::from_text("s.toml", &text).unwrap_err();
         assert!(e.key.contains("substeps"), "{e}");
+    }
+
+    #[test]
+    fn a_substep_count_in_the_billions_is_refused() {
+        let text = PAPER_SCENARIO.replacen("substeps = 10", "substeps = 4000000000", 1);
+        let e = ValidatedPlant::from_text("s.toml", &text).unwrap_err();
+        assert_eq!(e.key, "plant.substeps", "{e}");
+    }
+
+    #[test]
+    fn the_plants_own_limits_need_one_value_per_joint() {
+        let text = PAPER_SCENARIO.replacen(
+            "tau_max_nm = [1500.0, 1500.0]   # the plant's own",
+            "tau_max_nm = [1500.0]   # the plant's own",
+            1,
+        );
+        let e = ValidatedPlant::from_text("s.toml", &text).unwrap_err();
+        assert_eq!(e.key, "plant.bridge.tau_max_nm", "{e}");
     }
 }

@@ -25,35 +25,9 @@ pub use sensor::{ForceSensor, SensorConfig};
 pub use sim::{PlantRates, Sim};
 pub use tdyn_model::surface::SurfaceConfig;
 
-/// An invalid configuration value.
-///
-/// `key` is the path relative to the `[plant]` table (e.g. `environment.stiffness_n_per_m`),
-/// and `Display` starts with it, so a caller can prefix the table: `format!("plant.{err}")`.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("{key} {problem}")]
-pub struct ConfigError {
-    /// Dotted key path relative to `[plant]`, e.g. `environment.surface.step_end_y_m`.
-    pub key: String,
-    /// What is wrong and what to do, e.g. `must be >= 0, got -5; ...`.
-    pub problem: String,
-}
-
-impl ConfigError {
-    pub(crate) fn new(key: impl Into<String>, problem: impl Into<String>) -> Self {
-        Self {
-            key: key.into(),
-            problem: problem.into(),
-        }
-    }
-
-    /// The same error with `table.` prefixed to its key (for nested tables).
-    pub fn under(self, table: &str) -> Self {
-        Self {
-            key: format!("{table}.{}", self.key),
-            problem: self.problem,
-        }
-    }
-}
+/// An invalid configuration value: the key relative to `[plant]` (e.g.
+/// `environment.stiffness_n_per_m`) and what to fix. The shared type of every table.
+pub type ConfigError = tdyn_scenario::KeyError;
 
 /// `Err` naming `key` unless `value` is finite.
 pub(crate) fn require_finite(key: &str, value: f64) -> Result<(), ConfigError> {

@@ -40,7 +40,9 @@ impl Backend for SimBackend {
         let mut r = Reading::default();
         r.q_rad[..2].copy_from_slice(q.as_slice());
         r.qd_rad_s[..2].copy_from_slice(qd.as_slice());
-        r.f_n[..2].copy_from_slice(f.as_slice());
+        // The arm moves in the world's y-z plane: its task axes (y, z) are world axes.
+        r.force_n = [0.0, f[0], f[1]];
+        r.components = 3;
         if self.sim.in_contact() {
             r.flags |= plant_flags::IN_CONTACT;
         }
@@ -52,5 +54,9 @@ impl Backend for SimBackend {
 
     fn apply(&mut self, tau_nm: &[f64; MAX_DOF]) {
         self.sim.step(&JointVec::<2>::new(tau_nm[0], tau_nm[1]));
+    }
+
+    fn hold(&mut self) {
+        self.sim.hold();
     }
 }

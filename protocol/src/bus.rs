@@ -146,9 +146,9 @@ impl Bus {
             .service_builder(&name)
             .publish_subscribe::<T>()
             .enable_safe_overflow(true)
-            .subscriber_max_buffer_size(T::BUFFER)
+            .subscriber_max_buffer_size(T::MAX_BUFFER)
             .history_size(0)
-            .max_publishers(2)
+            .max_publishers(1)
             .max_subscribers(8)
             .max_nodes(16)
             .open_or_create()
@@ -190,7 +190,7 @@ impl Bus {
             .publisher_builder()
             .max_loaned_samples(1)
             .create()
-            .map_err(|e| port_err("publisher", format!("{e:?}: at most 2 publishers per topic; is another instance running on this prefix?")))?;
+            .map_err(|e| port_err("publisher", format!("{e:?}: a topic has one publisher, and another process already publishes it: is another controller or plant running on prefix {:?}? (tdyn status --prefix {} shows who)", self.cfg.prefix, self.cfg.prefix)))?;
         let notifier = if T::NOTIFY {
             Some(
                 self.event::<T>()?
@@ -207,13 +207,19 @@ impl Bus {
         })
     }
 
-    /// A subscriber of topic `T`.
+    /// A subscriber of topic `T` keeping the newest [`Topic::BUFFER`] samples.
     pub fn subscriber<T: Topic>(&self) -> Result<Sub<T>, BusError> {
+        self.subscriber_with_buffer::<T>(T::BUFFER)
+    }
+
+    /// A subscriber of topic `T` keeping up to `buffer` samples (at most
+    /// [`Topic::MAX_BUFFER`]): a recorder that must see every sample takes the maximum.
+    pub fn subscriber_with_buffer<T: Topic>(&self, buffer: usize) -> Result<Sub<T>, BusError> {
         let service = self.cfg.service_name::<T>();
         let subscriber = self
             .pubsub::<T>()?
             .subscriber_builder()
-            .buffer_size(T::BUFFER)
+            .buffer_size(buffer.clamp(1, T::MAX_BUFFER))
             .create()
             .map_err(|e| BusError::Port {
                 port: "subscriber",
@@ -367,7 +373,8 @@ pub struct Listener {
 impl Listener {
     /// Waits at most `timeout` for the topic's event and consumes all pending ones. Returns
     /// `true` if an event came, `false` on timeout or when a signal interrupted the wait
-    /// (the caller then checks its stop flag).
+    /// (the caller then checks its stop flag), and an error when the wait itself failed
+    /// (the caller counts it, and treats a persistent one as a fault).
     ///
     /// Waits with `ppoll` on the listener's file descriptor (a high-resolution timeout), not
     /// with iceoryx2's `timed_wait`, whose socket receive timeout Linux rounds up to whole
@@ -395,10 +402,17 @@ impl Listener {
         };
         // SAFETY: one valid pollfd, a valid timespec, no signal mask change.
         let rc = unsafe { libc::ppoll(&mut pfd, 1, &ts, core::ptr::null()) };
-        if rc <= 0 {
-            // 0: timeout; -1: EINTR (a signal: the caller checks its stop flag) or a poll error,
-            // which the next try_wait reports if it persists.
+        if rc == 0 {
             return Ok(false);
+        }
+        if rc < 0 {
+            // A signal (the caller checks its stop flag) is not an error; anything else is,
+            // and must not turn into a busy spin at real-time priority.
+            return if std::io::Error::last_os_error().raw_os_error() == Some(libc::EINTR) {
+                Ok(false)
+            } else {
+                Err(BusError::Wait(self.topic))
+            };
         }
         match self.listener.try_wait(|_| {}) {
             Ok(n) => Ok(n > 0),

@@ -7,7 +7,9 @@
 
 use iceoryx2::prelude::{FileName, Path, SemanticString};
 
-use crate::payload::{ControllerStatus, ForceSensor, JointState, JointTorque, PlantStatus};
+use crate::payload::{
+    ControllerStatus, ControllerTrace, ForceSensor, JointState, JointTorque, PlantStatus,
+};
 
 /// Default service prefix.
 pub const DEFAULT_PREFIX: &str = "tdyn";
@@ -20,6 +22,11 @@ pub const ROOT_ENV: &str = "TDYN_IOX_ROOT";
 pub const PREFIX_ENV: &str = "TDYN_PREFIX";
 
 /// A topic: a payload type bound to a service name and its quality of service.
+///
+/// Every topic has exactly one publisher per robot (`max_publishers = 1`): one plant or
+/// bridge publishes the state and force topics, one controller the torque, trace and its
+/// status. A second publisher is refused by iceoryx2 itself, on top of the start-up claim
+/// (see [`crate::claim`]).
 pub trait Topic:
     core::fmt::Debug + Copy + Default + iceoryx2::prelude::ZeroCopySend + 'static
 {
@@ -27,36 +34,53 @@ pub trait Topic:
     const NAME: &'static str;
     /// Whether publishers also raise an event, so that a reader can block until new data.
     const NOTIFY: bool;
-    /// Samples a subscriber keeps. The readers all want the newest value, so this is small;
-    /// with safe overflow a slow reader loses old samples and the writer never blocks.
+    /// Samples a real-time reader keeps. Those readers all want the newest value, so this is
+    /// small; with safe overflow a slow reader loses old samples and the writer never blocks.
     const BUFFER: usize;
+    /// Largest buffer any reader may ask for: a recorder that must not lose a sample at
+    /// 1 kHz while it writes a file takes this many. Fixed by whoever creates the service.
+    const MAX_BUFFER: usize;
 }
 
 impl Topic for JointState {
     const NAME: &'static str = "joint_state";
     const NOTIFY: bool = true;
     const BUFFER: usize = 2;
+    const MAX_BUFFER: usize = 512;
 }
 impl Topic for ForceSensor {
     const NAME: &'static str = "force_sensor";
     const NOTIFY: bool = false;
     const BUFFER: usize = 2;
+    const MAX_BUFFER: usize = 512;
 }
 impl Topic for JointTorque {
     const NAME: &'static str = "joint_torque";
     const NOTIFY: bool = true;
     const BUFFER: usize = 2;
+    const MAX_BUFFER: usize = 512;
 }
 impl Topic for ControllerStatus {
     const NAME: &'static str = "controller_status";
     const NOTIFY: bool = false;
     const BUFFER: usize = 1;
+    const MAX_BUFFER: usize = 16;
 }
 impl Topic for PlantStatus {
     const NAME: &'static str = "plant_status";
     const NOTIFY: bool = false;
     const BUFFER: usize = 1;
+    const MAX_BUFFER: usize = 16;
 }
+impl Topic for ControllerTrace {
+    const NAME: &'static str = "controller_trace";
+    const NOTIFY: bool = false;
+    const BUFFER: usize = 512;
+    const MAX_BUFFER: usize = 512;
+}
+
+/// Longest root plus prefix whose event socket paths fit in a Unix socket address.
+pub const MAX_ROOT_AND_PREFIX: usize = 65;
 
 /// Where a robot's services live.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -79,11 +103,25 @@ impl Default for BusConfig {
 /// A prefix or root that iceoryx2 cannot use.
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
 pub enum NameError {
-    /// The prefix has a character outside the allowed set, or is empty or too long.
+    /// The prefix has a character outside the allowed set, or is empty.
     #[error(
         "service prefix {0:?} is not usable: use 1-64 characters from letters, digits, '_', '-', '.', '/'"
     )]
     BadPrefix(String),
+    /// The prefix is too long for the iceoryx2 root in use.
+    #[error(
+        "service prefix {prefix:?} is {len} characters, too long for the iceoryx2 root {root:?}: with that root a prefix has at most {max} characters (iceoryx2's event sockets live at <root><prefix>..., and Unix socket paths are limited to 108 bytes); use a shorter prefix or root"
+    )]
+    PrefixTooLong {
+        /// The prefix.
+        prefix: String,
+        /// Its length.
+        len: usize,
+        /// The root.
+        root: String,
+        /// The longest prefix that works with this root.
+        max: usize,
+    },
     /// The root is not an absolute path or is too long for a Unix socket path.
     #[error(
         "iceoryx2 root {0:?} is not usable: give an absolute directory of at most 40 characters (Unix socket paths are limited to 108 bytes)"
@@ -119,6 +157,18 @@ impl BusConfig {
         }
         if !root.starts_with('/') || root.len() > 40 {
             return Err(NameError::BadRoot(root));
+        }
+        // Measured with iceoryx2 0.10: a listener's socket path is the root, the file prefix
+        // (`iox2_<prefix>_`), a 30-digit id and `.event`: 107 bytes at most, so root and
+        // prefix together may take 65.
+        let max = MAX_ROOT_AND_PREFIX - root.len();
+        if prefix.len() > max {
+            return Err(NameError::PrefixTooLong {
+                prefix: prefix.to_string(),
+                len: prefix.len(),
+                root,
+                max,
+            });
         }
         Ok(BusConfig {
             prefix: prefix.to_string(),
@@ -171,5 +221,9 @@ mod tests {
         let e = BusConfig::with_root("ok", "relative/dir").unwrap_err();
         assert!(e.to_string().contains("absolute"));
         assert!(BusConfig::with_root("ok", &format!("/tmp/{}", "d".repeat(60))).is_err());
+        // The longest prefix that passes works (measured: 51 with the default root).
+        assert!(BusConfig::with_root(&"p".repeat(51), "/tmp/iceoryx2/").is_ok());
+        let e = BusConfig::with_root(&"p".repeat(52), "/tmp/iceoryx2/").unwrap_err();
+        assert!(e.to_string().contains("at most 51 characters"), "{e}");
     }
 }

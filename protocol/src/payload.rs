@@ -15,14 +15,20 @@ pub mod plant_flags {
     pub const SIMULATED: u32 = 1 << 0;
     /// No fresh torque arrived this cycle: the plant holds the last one.
     pub const HOLDING_TORQUE: u32 = 1 << 1;
-    /// Too many torques missed: the plant applies its safe torque (zero plus damping).
+    /// Too many torques missed, or the controller stopped: the plant applies its safe torque
+    /// (zero plus joint damping).
     pub const SAFE_TORQUE: u32 = 1 << 2;
     /// The simulation produced a non-finite state and froze at the last finite one.
     pub const DIVERGED: u32 = 1 << 3;
-    /// The simulated tip touches the environment (simulator only; real drives do not know).
+    /// The simulated tool touches the environment (simulator only; real drives do not know).
     pub const IN_CONTACT: u32 = 1 << 4;
     /// The plant runs in lockstep: it waits for the torque answering each state.
     pub const LOCKSTEP: u32 = 1 << 5;
+    /// No controller has commanded the arm yet: it holds its pose on its brakes and applies
+    /// no torque.
+    pub const BRAKED: u32 = 1 << 6;
+    /// The plant clamped the last command to its own torque or rate limits.
+    pub const LIMITED: u32 = 1 << 7;
 }
 
 /// Bit flags of [`ForceSensor::status`].
@@ -45,6 +51,13 @@ pub mod command_flags {
     pub const LATE: u32 = 1 << 3;
     /// The force sample used is older than the joint state it was paired with.
     pub const FORCE_STALE: u32 = 1 << 4;
+    /// The last command of this controller instance: it stops (mode is `Stopped`) and
+    /// releases the plant, which then applies its safe torque and may accept another
+    /// controller.
+    pub const FINAL: u32 = 1 << 5;
+    /// The rate limit started again from the torque the plant reports it applied (a
+    /// resumption: start, stall, recovery from safe mode).
+    pub const RESEEDED: u32 = 1 << 6;
 }
 
 /// Mode of the controller, carried in every torque command and status sample.
@@ -82,36 +95,44 @@ impl ControllerMode {
     }
 }
 
-/// Joint state, plant -> controller. Published once per plant cycle.
+/// Joint state, plant -> controller. Published once per plant cycle, just after the
+/// [`ForceSensor`] reading of the same cycle.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("tdyn.v1.JointState")]
+#[type_name("tdyn.v2.JointState")]
 #[repr(C)]
 pub struct JointState {
     /// Plant cycle number, starting at 0 and increasing by one per cycle.
     pub seq: u64,
-    /// Plant time of the sample [ns] (CLOCK_MONOTONIC in real time, simulated time in lockstep).
+    /// Plant time of the sample [ns] (CLOCK_MONOTONIC in real time, `seq * period` in lockstep).
     pub stamp_ns: u64,
     /// [`PROTOCOL_VERSION`] of the sender.
     pub version: u32,
     /// Number of joints in use.
     pub dof: u32,
-    /// Joint positions [rad].
+    /// Joint positions [rad] (or [m] for a prismatic joint), base to tool.
     pub q_rad: [f64; MAX_DOF],
     /// Joint velocities [rad/s].
     pub qd_rad_s: [f64; MAX_DOF],
-    /// Torque the plant applied over the last period [N m] (a new controller starts its
-    /// rate limit from it, so taking over never makes the torque jump).
+    /// Torque the plant applied over the last period [N m] (a controller starts its rate
+    /// limit from it whenever it resumes, so taking over never makes the torque jump).
     pub tau_applied_nm: [f64; MAX_DOF],
     /// [`plant_flags`] bits.
     pub status: u32,
-    /// Keeps the layout explicit (no implicit padding).
+    /// Keeps the layout explicit (no implicit padding); zero.
     pub reserved: u32,
+    /// Instance id of the plant (random, non-zero, fixed for the life of the process): a
+    /// controller tells a restarted plant from a second one by it.
+    pub plant_id: u64,
+    /// Instance id of the controller whose torques the plant applies, 0 when none: how a
+    /// controller sees that the plant is bound to it (or to another one).
+    pub controller_id: u64,
 }
 
-/// Force sensor reading in task axes, plant -> controller. Published with the joint state
-/// of the same cycle (same `seq`), just before it.
+/// Force sensor reading, plant -> controller: the wrench the tool exerts on the environment
+/// at the tool frame's origin, in world axes (SPEC section 6; pressing down on a table gives
+/// `force_n[2] < 0`). Published just before the joint state of the same cycle (same `seq`).
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("tdyn.v1.ForceSensor")]
+#[type_name("tdyn.v2.ForceSensor")]
 #[repr(C)]
 pub struct ForceSensor {
     /// Plant cycle number of the reading (equal to the joint state's).
@@ -120,19 +141,23 @@ pub struct ForceSensor {
     pub stamp_ns: u64,
     /// [`PROTOCOL_VERSION`] of the sender.
     pub version: u32,
-    /// Number of task axes in use.
-    pub axes: u32,
-    /// Force the tool exerts on the environment, task axes [N].
-    pub f_n: [f64; MAX_DOF],
+    /// Components measured: 3 (force only) or 6 (force and moment).
+    pub components: u32,
+    /// Force [N], world axes x, y, z.
+    pub force_n: [f64; 3],
+    /// Moment about the tool origin [N m], world axes (zero when `components` is 3).
+    pub moment_nm: [f64; 3],
     /// [`sensor_flags`] bits.
     pub status: u32,
-    /// Keeps the layout explicit.
+    /// Keeps the layout explicit; zero.
     pub reserved: u32,
+    /// Instance id of the plant that measured it (as in [`JointState::plant_id`]).
+    pub plant_id: u64,
 }
 
 /// Joint torque command, controller -> plant.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("tdyn.v1.JointTorque")]
+#[type_name("tdyn.v2.JointTorque")]
 #[repr(C)]
 pub struct JointTorque {
     /// Controller cycle number.
@@ -153,13 +178,16 @@ pub struct JointTorque {
     pub mode: u32,
     /// [`command_flags`] bits.
     pub flags: u32,
+    /// Instance id of the controller (random, non-zero, fixed for the life of the process):
+    /// the plant applies the torques of the one controller it is bound to.
+    pub controller_id: u64,
 }
 
 /// Latency figures of one measured quantity, in nanoseconds.
 #[derive(
     Debug, Clone, Copy, Default, ZeroCopySend, PartialEq, serde::Serialize, serde::Deserialize,
 )]
-#[type_name("tdyn.v1.Figures")]
+#[type_name("tdyn.v2.Figures")]
 #[repr(C)]
 pub struct Figures {
     /// Number of samples.
@@ -176,9 +204,24 @@ pub struct Figures {
     pub max_ns: u64,
 }
 
+impl Figures {
+    /// From `[count, min, p50, p99, p99.9, max]` (what `tdyn_rt::Percentiles::as_array` gives).
+    pub fn from_array(v: [u64; 6]) -> Figures {
+        let [count, min_ns, p50_ns, p99_ns, p999_ns, max_ns] = v;
+        Figures {
+            count,
+            min_ns,
+            p50_ns,
+            p99_ns,
+            p999_ns,
+            max_ns,
+        }
+    }
+}
+
 /// Controller status, controller -> anyone, at a low rate (10 Hz by default).
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("tdyn.v1.ControllerStatus")]
+#[type_name("tdyn.v2.ControllerStatus")]
 #[repr(C)]
 pub struct ControllerStatus {
     /// Status sample number.
@@ -189,14 +232,26 @@ pub struct ControllerStatus {
     pub version: u32,
     /// [`ControllerMode`] as `u32`.
     pub mode: u32,
+    /// Instance id of the controller (as in [`JointTorque::controller_id`]).
+    pub controller_id: u64,
+    /// Process id of the controller.
+    pub pid: u32,
+    /// What releases its cycles: 0 timer, 1 state, 2 phase-locked timer.
+    pub tick: u32,
+    /// Task time [ns] (0 at the task's first cycle).
+    pub task_time_ns: u64,
+    /// Length of the task [ns] (`u64::MAX` when it runs until stopped).
+    pub task_duration_ns: u64,
     /// Cycles run since start.
     pub cycles: u64,
-    /// Cycles whose work ended after their deadline.
+    /// Cycles whose work ended after their deadline, plus releases skipped.
     pub deadline_misses: u64,
     /// Longest run of consecutive deadline misses.
     pub max_consecutive_misses: u64,
     /// Cycles released without a new joint state (stale input).
     pub stale_cycles: u64,
+    /// Joint states that arrived but were never used (overwritten by a newer one).
+    pub skipped_states: u64,
     /// Cycles spent in safe mode.
     pub safe_cycles: u64,
     /// Times the controller entered safe mode.
@@ -207,6 +262,13 @@ pub struct ControllerStatus {
     pub flags: u32,
     /// Cycles on which a torque was saturated or rate limited.
     pub torque_interventions: u64,
+    /// Publishes that failed (torque, trace or status), and listener waits that failed.
+    pub bus_errors: u64,
+    /// Times contact was lost while a force was commanded.
+    pub contact_losses: u64,
+    /// Offset of the release from the expected state arrival [ns] (phase-locked tick; 0
+    /// otherwise).
+    pub phase_offset_ns: i64,
     /// Wake-up latency: actual release minus scheduled release.
     pub wake_latency: Figures,
     /// Compute time: release to torque published.
@@ -219,7 +281,7 @@ pub struct ControllerStatus {
 
 /// Plant (or bridge) status, plant -> anyone, at a low rate.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("tdyn.v1.PlantStatus")]
+#[type_name("tdyn.v2.PlantStatus")]
 #[repr(C)]
 pub struct PlantStatus {
     /// Status sample number.
@@ -230,9 +292,17 @@ pub struct PlantStatus {
     pub version: u32,
     /// [`plant_flags`] bits of the current cycle.
     pub flags: u32,
+    /// Instance id of the plant.
+    pub plant_id: u64,
+    /// Instance id of the controller the plant is bound to, 0 when none.
+    pub controller_id: u64,
+    /// Process id of the plant.
+    pub pid: u32,
+    /// Keeps the layout explicit; zero.
+    pub reserved: u32,
     /// Plant cycles since start.
     pub cycles: u64,
-    /// Cycles on which no fresh torque arrived.
+    /// Cycles on which no fresh torque arrived while a controller was bound.
     pub missed_torques: u64,
     /// Longest run of consecutive missed torques.
     pub max_consecutive_missed: u64,
@@ -240,10 +310,61 @@ pub struct PlantStatus {
     pub safe_cycles: u64,
     /// Torques rejected as invalid (non-finite, wrong dof, wrong version).
     pub rejected_torques: u64,
+    /// Torques rejected because they came from another controller than the bound one.
+    pub foreign_torques: u64,
+    /// Commands clamped to the plant's own torque limit.
+    pub saturated_torques: u64,
+    /// Commands clamped to the plant's own rate limit.
+    pub rate_limited_torques: u64,
+    /// Publishes that failed (state, force or status), and listener waits that failed.
+    pub bus_errors: u64,
+    /// Cycles on which the plant's clock woke up later than its deadline.
+    pub deadline_misses: u64,
     /// End to end: plant stamp of state k to the plant holding the torque answering k.
     pub end_to_end: Figures,
     /// Plant wake-up latency (real-time clock only).
     pub wake_latency: Figures,
+}
+
+/// What the controller did in one cycle, in task space, controller -> recorders: the
+/// set-points it tracked and what it saw. Published every cycle after the torque (outside
+/// the torque's timing budget), so that a recording holds the controller's intent.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("tdyn.v2.ControllerTrace")]
+#[repr(C)]
+pub struct ControllerTrace {
+    /// Controller cycle number (the `seq` of the torque published in the same cycle).
+    pub seq: u64,
+    /// CLOCK_MONOTONIC when published [ns].
+    pub stamp_ns: u64,
+    /// `seq` of the joint state the cycle used.
+    pub state_seq: u64,
+    /// `stamp_ns` of that joint state.
+    pub state_stamp_ns: u64,
+    /// Task time [ns].
+    pub task_time_ns: u64,
+    /// [`PROTOCOL_VERSION`] of the sender.
+    pub version: u32,
+    /// [`ControllerMode`] as `u32`.
+    pub mode: u32,
+    /// Number of task axes in use (the first entries of the task-space arrays).
+    pub axes: u32,
+    /// [`command_flags`] bits of the cycle's torque.
+    pub flags: u32,
+    /// Task-space position of the tool, per task axis [m or rad].
+    pub x: [f64; 6],
+    /// Desired task-space position, per task axis [m or rad].
+    pub x_d: [f64; 6],
+    /// Sensed force per task axis, as the law used it [N or N m].
+    pub f: [f64; 6],
+    /// Desired force per task axis [N or N m].
+    pub f_d: [f64; 6],
+    /// Compensator output `H * fc` per task axis [m/s^2 or rad/s^2].
+    pub h_out: [f64; 6],
+    /// Tool position in world coordinates [m].
+    pub tool_position_m: [f64; 3],
+    /// Orientation error `log(R_d R^T)` in world axes [rad] (zero for a planar task).
+    pub rot_err_rad: [f64; 3],
 }
 
 macro_rules! zeroed_default {
@@ -264,7 +385,8 @@ zeroed_default!(
     ForceSensor,
     JointTorque,
     ControllerStatus,
-    PlantStatus
+    PlantStatus,
+    ControllerTrace
 );
 
 #[cfg(test)]
@@ -295,17 +417,31 @@ mod tests {
 
     #[test]
     fn payload_sizes_have_no_hidden_padding() {
+        // Every field's size summed by hand: equal to size_of only if there is no padding.
         assert_eq!(
             core::mem::size_of::<JointState>(),
-            8 + 8 + 4 + 4 + 64 + 64 + 64 + 4 + 4
+            8 + 8 + 4 + 4 + 64 + 64 + 64 + 4 + 4 + 8 + 8
         );
         assert_eq!(
             core::mem::size_of::<JointTorque>(),
-            4 * 8 + 4 + 4 + 64 + 4 + 4
+            4 * 8 + 4 + 4 + 64 + 4 + 4 + 8
         );
         assert_eq!(
             core::mem::size_of::<ForceSensor>(),
-            8 + 8 + 4 + 4 + 64 + 4 + 4
+            8 + 8 + 4 + 4 + 24 + 24 + 4 + 4 + 8
+        );
+        assert_eq!(
+            core::mem::size_of::<ControllerTrace>(),
+            5 * 8 + 4 * 4 + 5 * 48 + 2 * 24
+        );
+        assert_eq!(core::mem::size_of::<Figures>(), 48);
+        assert_eq!(
+            core::mem::size_of::<ControllerStatus>(),
+            8 + 8 + 4 + 4 + 8 + 4 + 4 + 9 * 8 + 4 + 4 + 4 * 8 + 4 * 48
+        );
+        assert_eq!(
+            core::mem::size_of::<PlantStatus>(),
+            8 + 8 + 4 + 4 + 8 + 8 + 4 + 4 + 8 * 10 + 48 * 2
         );
     }
 }

@@ -5,16 +5,21 @@
 //! - [`setup`]: mlockall, SCHED_FIFO, CPU affinity and a prefaulted stack, each of which
 //!   degrades to a warning where the process lacks the rights.
 //! - [`stats`]: preallocated latency histograms that record without allocating and
-//!   summarize into the protocol's [`tdyn_protocol::Figures`].
+//!   summarize into [`stats::Percentiles`].
+//! - [`limits`]: torque saturation and rate limit (controller conditioning, plant defence).
+//! - [`events`]: a lock-free ring of small events, drained by a low-priority logger thread.
+//! - [`process`]: logging and the ctrl-c stop flag every tdyn process sets up first.
 #![warn(missing_docs)]
 
 pub mod clock;
 pub mod events;
+pub mod limits;
 pub mod process;
 pub mod setup;
 pub mod stats;
 
 pub use clock::{Periodic, Release, monotonic_ns};
 pub use events::{Event, EventRing};
+pub use limits::{Limited, limit_torque};
 pub use setup::{RtReport, RtSettings};
-pub use stats::LatencyHistogram;
+pub use stats::{LatencyHistogram, Percentiles};

@@ -1,7 +1,38 @@
 //! Allocation-free latency histograms.
 
 use hdrhistogram::Histogram;
-use tdyn_protocol::Figures;
+
+/// Summary of a histogram [ns]: count, min, p50, p99, p99.9, max. The wire carries the same
+/// six numbers (`tdyn_protocol::Figures::from_array`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Percentiles {
+    /// Number of samples.
+    pub count: u64,
+    /// Smallest sample [ns].
+    pub min_ns: u64,
+    /// Median [ns].
+    pub p50_ns: u64,
+    /// 99th percentile [ns].
+    pub p99_ns: u64,
+    /// 99.9th percentile [ns].
+    pub p999_ns: u64,
+    /// Largest sample [ns].
+    pub max_ns: u64,
+}
+
+impl Percentiles {
+    /// `[count, min, p50, p99, p99.9, max]`.
+    pub fn as_array(&self) -> [u64; 6] {
+        [
+            self.count,
+            self.min_ns,
+            self.p50_ns,
+            self.p99_ns,
+            self.p999_ns,
+            self.max_ns,
+        ]
+    }
+}
 
 /// A histogram of nanosecond values from 1 ns to 10 s at 3 significant digits, allocated
 /// once at construction. Recording saturates at the top instead of growing (growing would
@@ -55,9 +86,9 @@ impl LatencyHistogram {
     }
 
     /// Summary for status topics and reports. Never allocates.
-    pub fn figures(&self) -> Figures {
+    pub fn percentiles(&self) -> Percentiles {
         if self.hist.is_empty() {
-            return Figures::default();
+            return Percentiles::default();
         }
         // One pass over the recorded buckets (a few hundred), instead of one scan of all
         // 20 000+ buckets per quantile: this runs in the loop at the status rate.
@@ -76,7 +107,7 @@ impl LatencyHistogram {
                 break;
             }
         }
-        Figures {
+        Percentiles {
             count,
             min_ns: self.hist.min(),
             p50_ns: found[0],
@@ -102,12 +133,12 @@ mod tests {
         for v in 1..=1000u64 {
             h.record(v * 1000);
         }
-        let f = h.figures();
+        let f = h.percentiles();
         assert_eq!(f.count, 1000);
         assert!((f.p50_ns as f64 - 500_000.0).abs() < 1_000.0, "{f:?}");
         assert!((f.p99_ns as f64 - 990_000.0).abs() < 2_000.0, "{f:?}");
         assert!(f.max_ns >= 999_000);
         h.record(u64::MAX);
-        assert!(h.figures().max_ns >= MAX_TRACKED_NS - MAX_TRACKED_NS / 500);
+        assert!(h.percentiles().max_ns >= MAX_TRACKED_NS - MAX_TRACKED_NS / 500);
     }
 }

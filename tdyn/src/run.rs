@@ -28,10 +28,10 @@ pub struct RunArgs {
     pub out: Option<PathBuf>,
     /// Plant clock: "realtime" (1 kHz wall clock) or "lockstep" (as fast as the loop allows,
     /// deterministic). Default: the scenario's.
-    #[arg(long, value_enum)]
+    #[arg(long)]
     pub plant_clock: Option<Clock>,
     /// Controller tick: "timer" or "state". Default: the scenario's ("state" in lockstep).
-    #[arg(long, value_enum)]
+    #[arg(long)]
     pub tick: Option<Tick>,
     /// Service prefix (default: a fresh one per run, so runs never collide).
     #[arg(long)]

@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Result, bail};
 use clap::Args;
 use serde_json::json;
-use tdyn_controller::safety::SafeReason;
+use tdyn_controller::core::safety::SafeReason;
 use tdyn_protocol::{
     Bus, BusConfig, ControllerMode, ControllerStatus, Figures, PlantStatus, plant_flags,
 };

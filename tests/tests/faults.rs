@@ -90,7 +90,8 @@ fn wait_exit_ok(p: &mut Proc) {
     );
 }
 
-fn max_abs_step(a: &[f64; 2], b: &[f64; 2]) -> f64 {
+/// Largest change between two torques over the arm's two joints.
+fn max_abs_step(a: &[f64], b: &[f64]) -> f64 {
     (a[0] - b[0]).abs().max((a[1] - b[1]).abs())
 }
 
@@ -528,7 +529,7 @@ fn controller_killed_plant_holds_then_brakes_and_new_controller_takes_over_smoot
     let r = rec
         .rows
         .iter()
-        .position(|row| row.tau_nm == applied)
+        .position(|row| row.tau_nm[..2] == applied)
         .expect("the plant applies one of the new controller's torques");
     let jump = by_seq
         .get(&(resumed.seq - 1))
@@ -603,11 +604,11 @@ impl FakePlant {
         let mut force = ForceSensor {
             seq,
             stamp_ns: state.stamp_ns,
-            axes: 2,
+            components: 3,
             status: sensor_flags::VALID,
             ..ForceSensor::default()
         };
-        force.f_n[1] = -100.0;
+        force.force_n[2] = -100.0;
         Sample { state, force }
     }
 
@@ -753,7 +754,7 @@ fn injected_bad_samples_are_each_detected_reported_and_recovered_from() {
             "NaN force",
             |p| {
                 let mut s = p.good();
-                s.force.f_n[1] = f64::NAN;
+                s.force.force_n[2] = f64::NAN;
                 s
             },
             4,
@@ -763,7 +764,7 @@ fn injected_bad_samples_are_each_detected_reported_and_recovered_from() {
             "force out of range",
             |p| {
                 let mut s = p.good();
-                s.force.f_n[1] = -6000.0;
+                s.force.force_n[2] = -6000.0;
                 s
             },
             6,

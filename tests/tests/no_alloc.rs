@@ -1,41 +1,37 @@
-//! Nothing on the hot path allocates (issue 5): a counting global allocator watches the
-//! controller's and the plant's per-cycle work, iceoryx2 receive and event wake-up
-//! included, for thousands of cycles after a warm-up.
+//! Nothing on the hot path allocates: a counting global allocator watches the real loops, the
+//! controller's `ControllerLoop::cycle` and the plant's `BridgeLoop::cycle` (release, receive,
+//! judge, law, conditioning, publish, count, record, trace), each on its own thread in
+//! lockstep with the other, for thousands of cycles after a warm-up.
 //!
 //! One exception lives upstream: iceoryx2 0.10's `Publisher::loan_uninit` (and so every
 //! send) creates a 48-byte reference-counted chunk state (`ChunkMutSharedState::new`), one
-//! heap allocation per published sample. tdyn cannot avoid it through iceoryx2's public API;
-//! the test measures it separately and holds it to exactly one per sample, so any growth,
-//! and any allocation of tdyn's own, fails the test.
+//! heap allocation per published sample. tdyn cannot avoid it through iceoryx2's public API.
+//! The test counts the samples each loop published in the watched window and holds the
+//! allocations to exactly that number, so any allocation of tdyn's own fails it.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
-use tdyn_controller::Validated;
-use tdyn_controller::conditioning::TorqueConditioner;
-use tdyn_controller::law::{Measurement, TargetDynamicsLaw};
-use tdyn_controller::safety::{InputLimits, Supervisor, check_force, check_state};
-use tdyn_controller::task::Blend;
-use tdyn_model::{JointVec, Manipulator, TaskVec};
-use tdyn_plant_sim::config::ValidatedPlant;
+use tdyn_controller::{RunOptions, Validated};
+use tdyn_plant_sim::bridge::{BridgeLoop, RunnerOptions};
+use tdyn_plant_sim::config::{Clock, ValidatedPlant};
 use tdyn_plant_sim::physics::Sim;
-use tdyn_protocol::{Bus, BusConfig, ControllerStatus, ForceSensor, JointState, JointTorque};
-use tdyn_rt::{Event, EventRing, LatencyHistogram, monotonic_ns};
+use tdyn_plant_sim::sim_backend::SimBackend;
+use tdyn_protocol::BusConfig;
 
 struct Counting;
 
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
 thread_local! {
     static WATCH: Cell<bool> = const { Cell::new(false) };
+    static ALLOCS: Cell<u64> = const { Cell::new(0) };
 }
 
-// SAFETY: forwards to the system allocator; only counts.
+// SAFETY: forwards to the system allocator; only counts, per thread.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if WATCH.with(Cell::get) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
+        note();
         // SAFETY: same contract as ours.
         unsafe { System.alloc(layout) }
     }
@@ -44,183 +40,132 @@ unsafe impl GlobalAlloc for Counting {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if WATCH.with(Cell::get) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
+        note();
         // SAFETY: same contract as ours.
         unsafe { System.realloc(ptr, layout, new_size) }
     }
 }
 
+fn note() {
+    // `try_with`: the allocator also runs while thread locals are torn down.
+    let _ = WATCH.try_with(|w| {
+        if w.get() {
+            let _ = ALLOCS.try_with(|a| a.set(a.get() + 1));
+        }
+    });
+}
+
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
-/// Runs `f` (a publish) outside the watch, counting its allocations apart.
-fn upstream<R>(counter: &Cell<u64>, f: impl FnOnce() -> R) -> R {
-    WATCH.with(|w| w.set(false));
-    let before = ALLOCS.load(Ordering::Relaxed);
+/// Allocations of this thread while `f` runs.
+fn watched<R>(f: impl FnOnce() -> R) -> (R, u64) {
+    let before = ALLOCS.with(Cell::get);
     WATCH.with(|w| w.set(true));
     let r = f();
-    counter.set(counter.get() + ALLOCS.load(Ordering::Relaxed) - before);
     WATCH.with(|w| w.set(false));
-    // Remove the upstream allocations from the watched count again.
-    ALLOCS.fetch_sub(ALLOCS.load(Ordering::Relaxed) - before, Ordering::Relaxed);
-    WATCH.with(|w| w.set(true));
-    r
+    (r, ALLOCS.with(Cell::get) - before)
 }
 
-fn watched<R>(f: impl FnOnce() -> R) -> (R, u64) {
-    let before = ALLOCS.load(Ordering::Relaxed);
-    WATCH.with(|w| w.set(true));
-    let r = f();
-    WATCH.with(|w| w.set(false));
-    (r, ALLOCS.load(Ordering::Relaxed) - before)
-}
+const WARM_UP: u64 = 500;
+const WATCHED: u64 = 5000;
+/// controller_status and plant_status go out every this many cycles (the paper scenario's).
+const STATUS_EVERY: u64 = 100;
 
 #[test]
-fn hot_path_of_controller_and_plant_never_allocates() {
+fn real_controller_and_plant_loops_never_allocate() {
     let text = tdyn_tests::paper_scenario();
+    assert!(text.contains("status_every_cycles = 100   # controller_status"));
     let cfg = Validated::from_text("paper", &text).unwrap();
     let plant = ValidatedPlant::from_text("paper", &text).unwrap();
-    let mut sim = Sim::new(&plant.sim).unwrap();
-    let mut law = TargetDynamicsLaw::new(cfg.model, cfg.law.clone());
-    let mut sup = Supervisor::new(5, 50);
-    let mut cond = TorqueConditioner::<2>::new(cfg.tau_max_nm, cfg.tau_step_max_nm);
-    let limits = InputLimits {
-        q_rad: cfg.q_limit_rad,
-        qd_rad_s: cfg.qd_limit_rad_s,
-        f_n: cfg.f_limit_n,
-    };
-    let mut hist = LatencyHistogram::new();
-    let events = EventRing::<256>::new();
-    let mut rows: Vec<[f64; 8]> = Vec::with_capacity(20_000);
-
-    // The iceoryx2 path of one cycle, in one process (publisher and subscriber of each topic).
     std::fs::create_dir_all(tdyn_tests::TEST_ROOT).unwrap();
-    let bus_cfg =
+    let bus =
         BusConfig::with_root(&format!("na{}", std::process::id()), tdyn_tests::TEST_ROOT).unwrap();
-    let bus = Bus::open("no-alloc", &bus_cfg).unwrap();
-    let state_pub = bus.publisher::<JointState>().unwrap();
-    let state_sub = bus.subscriber::<JointState>().unwrap();
-    let force_pub = bus.publisher::<ForceSensor>().unwrap();
-    let force_sub = bus.subscriber::<ForceSensor>().unwrap();
-    let torque_pub = bus.publisher::<JointTorque>().unwrap();
-    let torque_sub = bus.subscriber::<JointTorque>().unwrap();
-    let status_pub = bus.publisher::<ControllerStatus>().unwrap();
-    let listener = bus.listener::<JointState>().unwrap();
+    let stop_plant = Arc::new(AtomicBool::new(false));
+    let plant_samples = Arc::new(AtomicU64::new(u64::MAX));
 
-    let publish_allocs = Cell::new(0u64);
-    let publishes = Cell::new(0u64);
-    let send = |f: &dyn Fn()| {
-        publishes.set(publishes.get() + 1);
-        upstream(&publish_allocs, f);
-    };
-    let mut cycle = |k: u64| {
-        let t0 = monotonic_ns();
-        // Plant: sample and publish.
-        let q = sim.q_rad();
-        let qd = sim.qd_rad_s();
-        let f = sim.sensed_force_n();
-        let mut st = JointState {
-            seq: k,
-            stamp_ns: t0,
-            dof: 2,
-            ..JointState::default()
-        };
-        st.q_rad[..2].copy_from_slice(q.as_slice());
-        st.qd_rad_s[..2].copy_from_slice(qd.as_slice());
-        let mut fs = ForceSensor {
-            seq: k,
-            stamp_ns: t0,
-            axes: 2,
-            ..ForceSensor::default()
-        };
-        fs.f_n[..2].copy_from_slice(f.as_slice());
-        send(&|| {
-            force_pub.publish(&fs).unwrap();
-        });
-        send(&|| {
-            state_pub.publish(&st).unwrap();
-        });
-        // Controller: wake, read, check, law, condition, publish, count.
-        listener.drain().unwrap();
-        let s = state_sub.take_latest().unwrap().unwrap();
-        let fsr = force_sub.take_latest().unwrap().unwrap();
-        let fault = check_state(&s, &limits).or(check_force(&fsr, &limits));
-        let d = sup.update(true, true, fault, false);
-        let t = k as f64 * 1e-3;
-        let sp = cfg.task.at(t);
-        let b = Blend::start(t, 1.0, &sp, [2.0, 0.0], [0.0, 0.0]);
-        let sp = b.apply(t + 0.5, &sp).unwrap_or(sp);
-        let m = Measurement {
-            q_rad: JointVec::<2>::new(s.q_rad[0], s.q_rad[1]),
-            qd_rad_s: JointVec::<2>::new(s.qd_rad_s[0], s.qd_rad_s[1]),
-            f_n: TaskVec::<2>::new(fsr.f_n[0], fsr.f_n[1]),
-        };
-        let out = law.step(&m, &sp);
-        let g = cfg.model.gravity_torques(&m.q_rad);
-        let (tau, _) = cond.condition([out.tau_nm[0], out.tau_nm[1]], [g[0], g[1]]);
-        let mut cmd = JointTorque {
-            seq: k,
-            answers_seq: k,
-            dof: 2,
-            mode: d.mode as u32,
-            ..JointTorque::default()
-        };
-        cmd.tau_nm[..2].copy_from_slice(&tau);
-        send(&|| {
-            torque_pub.publish(&cmd).unwrap();
-        });
-        hist.record(monotonic_ns() - t0);
-        if k.is_multiple_of(100) {
-            let st = ControllerStatus {
-                cycles: k,
-                compute: hist.figures(),
-                ..ControllerStatus::default()
+    let plant_thread = {
+        let (bus, stop, samples) = (bus.clone(), stop_plant.clone(), plant_samples.clone());
+        std::thread::spawn(move || {
+            let opts = RunnerOptions {
+                bus,
+                clock: Clock::Lockstep,
+                period_ns: plant.period_ns,
+                hold_cycles: plant.raw.bridge.hold_cycles,
+                safe_damping: plant.safe_damping,
+                tau_max_nm: plant.tau_max_nm,
+                tau_step_max_nm: plant.tau_step_max_nm,
+                status_every_cycles: STATUS_EVERY,
+                max_cycles: None,
+                rt: Default::default(),
+                stop,
+                republish_ns: 100_000_000,
             };
-            send(&|| {
-                status_pub.publish(&st).unwrap();
-            });
-            let _ = events.push(Event {
-                kind: 1,
-                code: 0,
-                cycle: k,
-            });
-            let _ = events.pop();
-        }
-        if rows.len() < rows.capacity() {
-            rows.push([
-                t, tau[0], tau[1], out.x_m[0], out.x_m[1], fsr.f_n[1], sp.f_n[1], 0.0,
-            ]);
-        }
-        // Plant: take the torque, integrate one period.
-        let c = torque_sub.take_latest().unwrap().unwrap();
-        sim.step(&JointVec::<2>::new(c.tau_nm[0], c.tau_nm[1]));
+            let mut backend = SimBackend::new(Sim::new(&plant.sim).unwrap());
+            let mut lp = BridgeLoop::start(&backend, &opts).unwrap();
+            for _ in 0..WARM_UP {
+                assert!(lp.cycle(&mut backend));
+            }
+            let (ran, allocs) = watched(|| (0..WATCHED).all(|_| lp.cycle(&mut backend)));
+            assert!(ran, "the plant ran every watched cycle");
+            // Force and state every cycle, plant_status every STATUS_EVERY cycles.
+            samples.store(2 * WATCHED + WATCHED / STATUS_EVERY, Ordering::SeqCst);
+            let summary = {
+                while lp.cycle(&mut backend) {}
+                lp.finish()
+            };
+            (allocs, summary)
+        })
     };
-    // Warm-up: iceoryx2 connects lazily on first send/receive, histograms touch their pages.
-    for k in 0..500 {
-        cycle(k);
+
+    let opts = RunOptions {
+        bus,
+        record: Some(std::env::temp_dir().join(format!("tdyn-na-{}.bin", std::process::id()))),
+        tick: None,
+        stop: Arc::new(AtomicBool::new(false)),
+        run_forever: false,
+    };
+    let mut lp = tdyn_controller::shell::ControllerLoop::start(&cfg, &opts)
+        .unwrap()
+        .expect("a plant");
+    for _ in 0..WARM_UP {
+        assert!(lp.cycle().is_none());
     }
-    publish_allocs.set(0);
-    publishes.set(0);
-    let ((), allocs) = watched(|| {
-        for k in 500..6000 {
-            cycle(k);
-        }
-    });
+    let (ends, ctrl_allocs) = watched(|| (0..WATCHED).filter_map(|_| lp.cycle()).count());
+    assert_eq!(ends, 0, "the controller ran every watched cycle");
+    let outcome = {
+        let end = loop {
+            if let Some(e) = lp.cycle() {
+                break e;
+            }
+        };
+        lp.finish(end).unwrap()
+    };
+    stop_plant.store(true, Ordering::SeqCst);
+    let (plant_allocs, plant_summary) = plant_thread.join().unwrap();
+    let _ = std::fs::remove_file(opts.record.as_ref().unwrap());
+
+    // Torque and trace every cycle, controller_status every STATUS_EVERY cycles.
+    let ctrl_samples = 2 * WATCHED + WATCHED / STATUS_EVERY;
+    let plant_samples = plant_samples.load(Ordering::SeqCst);
+    eprintln!(
+        "watched {WATCHED} cycles: controller {ctrl_allocs} allocations for {ctrl_samples} samples sent, plant {plant_allocs} for {plant_samples}"
+    );
     assert_eq!(
-        allocs, 0,
-        "{allocs} allocations of tdyn's own in 5500 cycles of the hot path"
+        ctrl_allocs,
+        ctrl_samples,
+        "controller loop: beyond iceoryx2's one chunk state per sample, {} allocations of tdyn's own",
+        ctrl_allocs as i64 - ctrl_samples as i64
     );
-    let (n, a) = (publishes.get(), publish_allocs.get());
-    eprintln!("iceoryx2 publish: {a} allocations in {n} samples sent");
-    assert!(
-        a <= n,
-        "iceoryx2 publish allocated {a} times for {n} samples: more than its one chunk state each"
+    assert_eq!(
+        plant_allocs,
+        plant_samples,
+        "plant loop: beyond iceoryx2's one chunk state per sample, {} allocations of tdyn's own",
+        plant_allocs as i64 - plant_samples as i64
     );
-    let pressed = rows.iter().filter(|r| r[5] < -50.0).count();
-    assert!(
-        pressed > 1000,
-        "the cycles ran the real task: {pressed} cycles pressing on the surface"
-    );
+    // The cycles ran the real task, in contact, in run mode.
+    assert!(outcome.summary.completed_in_run, "{:?}", outcome.summary);
+    assert_eq!(outcome.summary.safe_entries, 0);
+    assert_eq!(plant_summary.missed_torques, 0);
+    assert!(plant_summary.cycles >= WARM_UP + WATCHED);
 }

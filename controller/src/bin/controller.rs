@@ -13,7 +13,10 @@ use tdyn_protocol::BusConfig;
 /// loop over iceoryx2. Reads joint_state and force_sensor, publishes joint_torque and
 /// controller_status under the prefix.
 ///
-/// Exit codes: 0 done, 2 bad configuration, 3 no plant, 4 bus or peer error.
+/// Exit codes: 0 done (or stopped by ctrl-c), 2 bad configuration (or a plant whose start
+/// the configuration refuses), 3 no plant, 4 bus or peer error (another controller runs on
+/// the prefix, the plant was lost or obeys another controller), 5 the task did not complete
+/// in run mode (it ended in safe mode).
 #[derive(Debug, Parser)]
 #[command(name = "controller", version)]
 struct Args {
@@ -25,9 +28,9 @@ struct Args {
     #[arg(long)]
     prefix: Option<String>,
     /// Override controller.tick: "timer" (own clock) or "state" (each joint_state releases a cycle).
-    #[arg(long, value_enum)]
+    #[arg(long)]
     tick: Option<Tick>,
-    /// Write the per-cycle run record (bincode) here at exit.
+    /// Stream the per-cycle run record (bincode) to this file.
     #[arg(long)]
     record: Option<PathBuf>,
     /// Keep running after the task ends, until stopped (deployment).
@@ -81,13 +84,27 @@ fn main() -> ExitCode {
         run_forever: args.forever,
     };
     match tdyn_controller::run(&cfg, &opts) {
-        Ok(_) => ExitCode::SUCCESS,
+        Ok(outcome) if outcome.stopped || outcome.summary.completed_in_run => ExitCode::SUCCESS,
+        Ok(outcome) => {
+            tracing::error!(
+                "the task did not complete in run mode: {} safe-mode entries, {} of {} cycles in safe mode; see the log above for the reasons",
+                outcome.summary.safe_entries,
+                outcome.summary.safe_cycles,
+                outcome.summary.cycles
+            );
+            ExitCode::from(5)
+        }
         Err(e) => {
             tracing::error!("{e}");
             ExitCode::from(match e {
-                RunError::NoPlant { .. } => 3,
-                RunError::PeerMismatch { .. } | RunError::Bus(_) => 4,
-                RunError::Record(_) => 1,
+                RunError::StartRefused { .. } => 2,
+                RunError::NoPlant { .. } | RunError::NoForce { .. } => 3,
+                RunError::Claimed(_)
+                | RunError::PeerMismatch { .. }
+                | RunError::PlantLost { .. }
+                | RunError::BoundElsewhere { .. }
+                | RunError::Bus(_) => 4,
+                RunError::Record(_) => 2,
             })
         }
     }

@@ -10,13 +10,14 @@ use tdyn_plant_sim::bridge::{self, RunnerOptions};
 use tdyn_plant_sim::config::{Clock, PAPER_SCENARIO, ValidatedPlant};
 use tdyn_plant_sim::physics::Sim;
 use tdyn_plant_sim::sim_backend::SimBackend;
-use tdyn_protocol::{BusConfig, MAX_DOF};
+use tdyn_protocol::BusConfig;
 
 /// The tdyn plant simulator: the paper's two-link arm and its stiff environment, publishing
 /// joint_state and force_sensor and applying joint_torque over iceoryx2. It stands in for a
 /// bridge to real drives.
 ///
-/// Exit codes: 0 done, 2 bad configuration, 4 bus error.
+/// Exit codes: 0 done, 2 bad configuration, 4 bus error or another plant already serves the
+/// prefix.
 #[derive(Debug, Parser)]
 #[command(name = "plant-sim", version)]
 struct Args {
@@ -27,7 +28,7 @@ struct Args {
     #[arg(long)]
     prefix: Option<String>,
     /// Override plant.clock: "realtime" or "lockstep".
-    #[arg(long, value_enum)]
+    #[arg(long)]
     clock: Option<Clock>,
     /// Stop after this many cycles (default: run until stopped).
     #[arg(long)]
@@ -43,18 +44,13 @@ struct Args {
 fn main() -> ExitCode {
     tdyn_rt::process::init_logging();
     let args = Args::parse();
-    let (file, text) = match &args.scenario {
-        None => (
-            "<built-in paper scenario>".to_string(),
-            PAPER_SCENARIO.to_string(),
-        ),
-        Some(p) => match std::fs::read_to_string(p) {
-            Ok(t) => (p.display().to_string(), t),
-            Err(e) => {
-                tracing::error!("{}: cannot read the scenario file: {e}", p.display());
-                return ExitCode::from(2);
-            }
-        },
+    let (file, text) = match tdyn_scenario::read_scenario(args.scenario.as_deref(), PAPER_SCENARIO)
+    {
+        Ok(t) => t,
+        Err(e) => {
+            tracing::error!("{e}");
+            return ExitCode::from(2);
+        }
     };
     let cfg = match ValidatedPlant::from_text(&file, &text) {
         Ok(c) => c,
@@ -66,7 +62,7 @@ fn main() -> ExitCode {
     let sim = match Sim::new(&cfg.sim) {
         Ok(s) => s,
         Err(e) => {
-            tracing::error!("{file}: plant.{e}");
+            tracing::error!("{}", e.in_file(&file, "plant"));
             return ExitCode::from(2);
         }
     };
@@ -88,14 +84,14 @@ fn main() -> ExitCode {
             return ExitCode::from(1);
         }
     };
-    let mut safe_damping = [0.0; MAX_DOF];
-    safe_damping[..2].copy_from_slice(&cfg.safe_damping);
     let opts = RunnerOptions {
         bus,
         clock: args.clock.unwrap_or(cfg.raw.clock),
         period_ns: cfg.period_ns,
         hold_cycles: cfg.raw.bridge.hold_cycles,
-        safe_damping,
+        safe_damping: cfg.safe_damping,
+        tau_max_nm: cfg.tau_max_nm,
+        tau_step_max_nm: cfg.tau_step_max_nm,
         status_every_cycles: cfg.raw.bridge.status_every_cycles,
         max_cycles: args.cycles,
         rt: cfg.raw.rt.clone(),

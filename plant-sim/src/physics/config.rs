@@ -165,7 +165,7 @@ mod tests {
         c.environment.stiffness_n_per_m = -5.0;
         let msg = c.validate().unwrap_err().to_string();
         assert!(
-            msg.starts_with("environment.stiffness_n_per_m must be >= 0, got -5"),
+            msg.starts_with("environment.stiffness_n_per_m: must be >= 0, got -5"),
             "{msg}"
         );
 
@@ -173,7 +173,7 @@ mod tests {
         c.arm.link_length_m[1] = 0.0;
         let msg = c.validate().unwrap_err().to_string();
         assert!(
-            msg.starts_with("arm.link_length_m[1] must be > 0 m, got 0"),
+            msg.starts_with("arm.link_length_m[1]: must be > 0 m, got 0"),
             "{msg}"
         );
 

@@ -97,7 +97,7 @@ mod tests {
         e.stiffness_n_per_m = -5.0;
         let msg = e.validate().unwrap_err().to_string();
         assert!(
-            msg.starts_with("stiffness_n_per_m must be >= 0, got -5"),
+            msg.starts_with("stiffness_n_per_m: must be >= 0, got -5"),
             "{msg}"
         );
 

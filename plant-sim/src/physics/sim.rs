@@ -93,6 +93,14 @@ impl Sim {
         }
     }
 
+    /// Lets one period pass with the arm on its brakes: it does not move, and no torque is
+    /// applied (a real drive holds its pose until a controller commands it).
+    pub fn hold(&mut self) {
+        self.steps += 1;
+        self.qd_rad_s = JointVec::<2>::zeros();
+        self.tau_nm = JointVec::<2>::zeros();
+    }
+
     fn acceleration(&self, q: &JointVec<2>, qd: &JointVec<2>, tau: &JointVec<2>) -> JointVec<2> {
         self.dynamics(q, qd, tau).qdd_rad_s2
     }

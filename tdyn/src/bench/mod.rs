@@ -51,7 +51,7 @@ pub struct BenchArgs {
     #[arg(long)]
     pub load: bool,
     /// What releases the controller's cycle in the real loop.
-    #[arg(long, value_enum, default_value_t = Tick::Timer)]
+    #[arg(long, default_value = "timer")]
     pub tick: Tick,
     /// Directory for bench.json and the latency PNGs (created if missing).
     #[arg(long, default_value = "out/bench")]

@@ -218,7 +218,7 @@ impl Row {
     /// A transport's row.
     pub fn from_transport(r: &TransportResult, steal_percent: Option<f64>) -> Row {
         Row {
-            figures: Some(r.rtt.figures().into()),
+            figures: Some(Figures::from_array(r.rtt.percentiles().as_array()).into()),
             avg_ns: (!r.rtt.is_empty()).then(|| r.rtt.histogram().mean().round() as u64),
             misses: Some(r.lost),
             misses_meaning: Some("round trips without an answer within 1 s"),

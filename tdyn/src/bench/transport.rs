@@ -162,8 +162,8 @@ unsafe impl Wire for JointState {}
 // SAFETY: as for `JointState`: `#[repr(C)]`, u64/u32/f64 only, no implicit padding.
 unsafe impl Wire for JointTorque {}
 
-const _: () = assert!(size_of::<JointState>() == 8 + 8 + 4 + 4 + 64 + 64 + 64 + 4 + 4);
-const _: () = assert!(size_of::<JointTorque>() == 4 * 8 + 4 + 4 + 64 + 4 + 4);
+const _: () = assert!(size_of::<JointState>() == 8 + 8 + 4 + 4 + 64 + 64 + 64 + 4 + 4 + 8 + 8);
+const _: () = assert!(size_of::<JointTorque>() == 4 * 8 + 4 + 4 + 64 + 4 + 4 + 8);
 
 /// The bytes of `value`, exactly as they sit in memory (and in iceoryx2's shared memory).
 fn as_bytes<T: Wire>(value: &T) -> &[u8] {

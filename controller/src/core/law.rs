@@ -13,9 +13,143 @@
 //! `qdd = u` (the paper writes the opposite sign for both terms; the physics is the same).
 
 use tdyn_analysis::SosFilter;
-use tdyn_model::{JointVec, Manipulator, Mat, TaskVec};
+use tdyn_model::{JointVec, Manipulator, Mat, TaskVec, TwoLinkPlanar};
 
-use crate::task::Setpoint;
+use super::task::Setpoint;
+use super::types::{AxisArray, JointArray, MAX_AXES, MAX_JOINTS, WrenchSample};
+
+/// What one cycle of a law computed, per joint and per task axis (fixed capacity).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LawStep {
+    /// Joint torque [N m].
+    pub tau_nm: JointArray,
+    /// Task-space position of the tool [m or rad].
+    pub x: AxisArray,
+    /// Sensed force per task axis [N or N m].
+    pub f: AxisArray,
+    /// Compensator output `H * fc` per axis.
+    pub h_out: AxisArray,
+    /// The Jacobian was near singular; the damped inverse was used.
+    pub near_singular: bool,
+    /// Tool position, world coordinates [m].
+    pub tool_position_m: [f64; 3],
+    /// Orientation error `log(R_d R^T)`, world axes [rad].
+    pub rot_err_rad: [f64; 3],
+}
+
+/// A control law for some arm and task, as the core drives it: built once from the validated
+/// configuration, then stepped every cycle. Implementations never allocate in `step` and
+/// never fail: problems are flags in what they return.
+pub trait Law: core::fmt::Debug + Send {
+    /// Joints of the arm.
+    fn dof(&self) -> usize;
+    /// Task axes.
+    fn axes(&self) -> usize;
+    /// The sensed wrench (world axes) as force per task axis.
+    fn task_force(&self, w: &WrenchSample) -> AxisArray;
+    /// The tool's task-space position at `q`.
+    fn task_position(&self, q_rad: &JointArray) -> AxisArray;
+    /// The tool position in world coordinates at `q` [m].
+    fn tool_position(&self, q_rad: &JointArray) -> [f64; 3];
+    /// Gravity torques of the controller's model at `q` [N m] (the safe law's part).
+    fn gravity_torques(&self, q_rad: &JointArray) -> JointArray;
+    /// One cycle.
+    fn step(
+        &mut self,
+        q_rad: &JointArray,
+        qd_rad_s: &JointArray,
+        w: &WrenchSample,
+        sp: &Setpoint,
+    ) -> LawStep;
+    /// Forgets the compensator state (bumpless restart after safe mode).
+    fn reset(&mut self);
+}
+
+/// The paper's law on its planar two-link arm: task axes `y, z` of the world (the arm moves
+/// in the y-z plane), force from the wrench's `y, z` components.
+#[derive(Debug, Clone)]
+pub struct PlanarLaw {
+    inner: TargetDynamicsLaw<TwoLinkPlanar, 2>,
+}
+
+impl PlanarLaw {
+    /// The law on `model` with validated `cfg`.
+    pub fn new(model: TwoLinkPlanar, cfg: LawConfig<2>) -> PlanarLaw {
+        PlanarLaw {
+            inner: TargetDynamicsLaw::new(model, cfg),
+        }
+    }
+
+    fn q2(q: &JointArray) -> JointVec<2> {
+        JointVec::<2>::new(q[0], q[1])
+    }
+}
+
+fn joints2(v: &JointVec<2>) -> JointArray {
+    let mut a = [0.0; MAX_JOINTS];
+    a[0] = v[0];
+    a[1] = v[1];
+    a
+}
+
+fn axes2(v: &TaskVec<2>) -> AxisArray {
+    let mut a = [0.0; MAX_AXES];
+    a[0] = v[0];
+    a[1] = v[1];
+    a
+}
+
+impl Law for PlanarLaw {
+    fn dof(&self) -> usize {
+        2
+    }
+    fn axes(&self) -> usize {
+        2
+    }
+    fn task_force(&self, w: &WrenchSample) -> AxisArray {
+        let mut a = [0.0; MAX_AXES];
+        a[0] = w.force_n[1];
+        a[1] = w.force_n[2];
+        a
+    }
+    fn task_position(&self, q_rad: &JointArray) -> AxisArray {
+        axes2(&self.inner.model().forward_kinematics(&Self::q2(q_rad)))
+    }
+    fn tool_position(&self, q_rad: &JointArray) -> [f64; 3] {
+        let x = self.inner.model().forward_kinematics(&Self::q2(q_rad));
+        [0.0, x[0], x[1]]
+    }
+    fn gravity_torques(&self, q_rad: &JointArray) -> JointArray {
+        joints2(&self.inner.model().gravity_torques(&Self::q2(q_rad)))
+    }
+    fn step(
+        &mut self,
+        q_rad: &JointArray,
+        qd_rad_s: &JointArray,
+        w: &WrenchSample,
+        sp: &Setpoint,
+    ) -> LawStep {
+        let f = TaskVec::<2>::new(w.force_n[1], w.force_n[2]);
+        let m = Measurement {
+            q_rad: Self::q2(q_rad),
+            qd_rad_s: Self::q2(qd_rad_s),
+            f_n: f,
+        };
+        let out = self.inner.step(&m, sp);
+        LawStep {
+            tau_nm: joints2(&out.tau_nm),
+            x: axes2(&out.x_m),
+            f: axes2(&f),
+            h_out: axes2(&out.h_out),
+            near_singular: out.near_singular,
+            tool_position_m: [0.0, out.x_m[0], out.x_m[1]],
+            rot_err_rad: [0.0; 3],
+        }
+    }
+    fn reset(&mut self) {
+        self.inner.reset();
+    }
+}
 
 /// Gains and compensators of the law, validated and discretized (built once at start-up).
 #[derive(Debug, Clone)]
@@ -90,7 +224,7 @@ impl<M: Manipulator<N>, const N: usize> TargetDynamicsLaw<M, N> {
     }
 
     /// One cycle of the law. Pure apart from the compensator state; never allocates.
-    pub fn step(&mut self, m: &Measurement<N>, sp: &Setpoint<N>) -> LawOutput<N> {
+    pub fn step(&mut self, m: &Measurement<N>, sp: &Setpoint) -> LawOutput<N> {
         let q = &m.q_rad;
         let qd = &m.qd_rad_s;
         let x = self.model.forward_kinematics(q);
@@ -164,7 +298,7 @@ pub fn solve_damped<const N: usize>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use tdyn_model::{TwoLinkParams, TwoLinkPlanar};
+    use tdyn_model::TwoLinkParams;
 
     fn paper_law() -> TargetDynamicsLaw<TwoLinkPlanar, 2> {
         let model = TwoLinkPlanar::new(TwoLinkParams::paper()).unwrap();
@@ -185,13 +319,11 @@ mod tests {
         TargetDynamicsLaw::new(model, cfg)
     }
 
-    fn setpoint(x: [f64; 2], f: [f64; 2]) -> Setpoint<2> {
-        Setpoint {
-            x_m: x,
-            xd_m_s: [0.0; 2],
-            xdd_m_s2: [0.0; 2],
-            f_n: f,
-        }
+    fn setpoint(x: [f64; 2], f: [f64; 2]) -> Setpoint {
+        let mut sp = Setpoint::zero();
+        sp.x_m[..2].copy_from_slice(&x);
+        sp.f_n[..2].copy_from_slice(&f);
+        sp
     }
 
     /// With the true model, the computed torque makes the true arm's joint acceleration equal

@@ -4,7 +4,7 @@
 //! sequence numbers run backwards. Either puts the controller in safe mode; it returns to
 //! run mode only after a number of consecutive good cycles.
 
-use tdyn_protocol::{ControllerMode, ForceSensor, JointState, PROTOCOL_VERSION};
+use super::types::{AxisArray, JointArray, Mode, StateSample, WrenchSample};
 
 /// Why the controller is (or was last) in safe mode. The code goes into controller_status.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -26,6 +26,12 @@ pub enum SafeReason {
     SeqBackwards = 7,
     /// The sample's dof or protocol version does not match this controller.
     WrongShape = 8,
+    /// A sequence number jumped forward further than the time since the last sample allows
+    /// (a corrupt or foreign sample, or a counter about to wrap).
+    SeqJump = 9,
+    /// A sample came from another plant instance than the one this controller follows while
+    /// that one is still alive: two plants publish on one prefix.
+    ForeignPlant = 10,
 }
 
 impl SafeReason {
@@ -41,6 +47,8 @@ impl SafeReason {
             ForceOutOfRange,
             SeqBackwards,
             WrongShape,
+            SeqJump,
+            ForeignPlant,
         ]
         .into_iter()
         .find(|r| *r as u32 == code)
@@ -65,47 +73,60 @@ impl SafeReason {
                 "sequence number ran backwards (replayed sample or restarted peer)"
             }
             SafeReason::WrongShape => "sample has the wrong dof/axes or protocol version",
+            SafeReason::SeqJump => {
+                "sequence number jumped forward implausibly (corrupt or foreign sample)"
+            }
+            SafeReason::ForeignPlant => {
+                "samples from a second plant instance on this prefix (two plants publish)"
+            }
         }
     }
 }
 
 /// Limits of valid inputs.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct InputLimits<const N: usize> {
+pub struct InputLimits {
+    /// Joints of the arm.
+    pub dof: usize,
+    /// Task axes.
+    pub axes: usize,
+    /// Whether the task needs the sensor's moments (a rotational force axis).
+    pub needs_moment: bool,
     /// Largest |q| [rad].
-    pub q_rad: [f64; N],
+    pub q_rad: JointArray,
     /// Largest |qd| [rad/s].
-    pub qd_rad_s: [f64; N],
-    /// Largest |f| [N].
-    pub f_n: [f64; N],
+    pub qd_rad_s: JointArray,
+    /// Largest |f| per task axis [N or N m].
+    pub f_n: AxisArray,
 }
 
 /// Checks one joint state.
-pub fn check_state<const N: usize>(s: &JointState, lim: &InputLimits<N>) -> Option<SafeReason> {
-    if s.version != PROTOCOL_VERSION || s.dof as usize != N {
+pub fn check_state(s: &StateSample, lim: &InputLimits) -> Option<SafeReason> {
+    let n = lim.dof;
+    if !s.version_ok || s.dof != n {
         return Some(SafeReason::WrongShape);
     }
-    let q = &s.q_rad[..N];
-    let qd = &s.qd_rad_s[..N];
+    let q = &s.q_rad[..n];
+    let qd = &s.qd_rad_s[..n];
     if q.iter().chain(qd).any(|v| !v.is_finite()) {
         return Some(SafeReason::NonFiniteState);
     }
-    if (0..N).any(|i| q[i].abs() > lim.q_rad[i] || qd[i].abs() > lim.qd_rad_s[i]) {
+    if (0..n).any(|i| q[i].abs() > lim.q_rad[i] || qd[i].abs() > lim.qd_rad_s[i]) {
         return Some(SafeReason::StateOutOfRange);
     }
     None
 }
 
-/// Checks one force sample.
-pub fn check_force<const N: usize>(f: &ForceSensor, lim: &InputLimits<N>) -> Option<SafeReason> {
-    if f.version != PROTOCOL_VERSION || f.axes as usize != N {
+/// Checks one force reading, `task_f` being its force per task axis.
+pub fn check_force(w: &WrenchSample, task_f: &AxisArray, lim: &InputLimits) -> Option<SafeReason> {
+    let components = if lim.needs_moment { 6 } else { 3 };
+    if !w.version_ok || w.components < components {
         return Some(SafeReason::WrongShape);
     }
-    let v = &f.f_n[..N];
-    if v.iter().any(|x| !x.is_finite()) {
+    if w.force_n.iter().chain(&w.moment_nm).any(|x| !x.is_finite()) {
         return Some(SafeReason::NonFiniteForce);
     }
-    if (0..N).any(|i| v[i].abs() > lim.f_n[i]) {
+    if (0..lim.axes).any(|i| task_f[i].abs() > lim.f_n[i]) {
         return Some(SafeReason::ForceOutOfRange);
     }
     None
@@ -115,7 +136,7 @@ pub fn check_force<const N: usize>(f: &ForceSensor, lim: &InputLimits<N>) -> Opt
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Decision {
     /// Mode to run this cycle.
-    pub mode: ControllerMode,
+    pub mode: Mode,
     /// Set on the cycle the controller entered safe mode.
     pub entered_safe: Option<SafeReason>,
     /// Set on the cycle it returned to run mode (the shell re-initializes the law).
@@ -127,7 +148,7 @@ pub struct Decision {
 pub struct Supervisor {
     stale_cycles: u64,
     recover_cycles: u64,
-    mode: ControllerMode,
+    mode: Mode,
     good_run: u64,
     cycles_without_state: u64,
     cycles_without_force: u64,
@@ -143,7 +164,7 @@ impl Supervisor {
         Supervisor {
             stale_cycles,
             recover_cycles,
-            mode: ControllerMode::Run,
+            mode: Mode::Run,
             good_run: 0,
             cycles_without_state: 0,
             cycles_without_force: 0,
@@ -191,27 +212,27 @@ impl Supervisor {
             resumed: false,
         };
         match (self.mode, problem) {
-            (ControllerMode::Run, Some(r)) => {
-                self.mode = ControllerMode::Safe;
+            (Mode::Run, Some(r)) => {
+                self.mode = Mode::Safe;
                 self.last_reason = Some(r);
                 self.safe_entries += 1;
                 self.good_run = 0;
                 d.entered_safe = Some(r);
             }
-            (ControllerMode::Safe, Some(_)) => self.good_run = 0,
-            (ControllerMode::Safe, None) => {
+            (Mode::Safe, Some(_)) => self.good_run = 0,
+            (Mode::Safe, None) => {
                 // Only cycles with fresh data count as good.
                 if new_state {
                     self.good_run += 1;
                 }
                 if self.good_run >= self.recover_cycles {
-                    self.mode = ControllerMode::Run;
+                    self.mode = Mode::Run;
                     d.resumed = true;
                 }
             }
             _ => {}
         }
-        if self.mode == ControllerMode::Safe {
+        if self.mode == Mode::Safe {
             self.safe_cycles += 1;
         }
         d.mode = self.mode;
@@ -219,7 +240,7 @@ impl Supervisor {
     }
 
     /// Current mode.
-    pub fn mode(&self) -> ControllerMode {
+    pub fn mode(&self) -> Mode {
         self.mode
     }
     /// Reason of the last safe-mode entry.
@@ -244,19 +265,23 @@ impl Supervisor {
 mod tests {
     use super::*;
 
-    fn lim() -> InputLimits<2> {
-        InputLimits {
-            q_rad: [3.0; 2],
-            qd_rad_s: [10.0; 2],
-            f_n: [1000.0; 2],
-        }
+    fn lim() -> InputLimits {
+        let mut l = InputLimits {
+            dof: 2,
+            axes: 2,
+            needs_moment: false,
+            q_rad: [0.0; 8],
+            qd_rad_s: [0.0; 8],
+            f_n: [0.0; 6],
+        };
+        l.q_rad[..2].fill(3.0);
+        l.qd_rad_s[..2].fill(10.0);
+        l.f_n[..2].fill(1000.0);
+        l
     }
 
-    fn state(q: [f64; 2]) -> JointState {
-        let mut s = JointState {
-            dof: 2,
-            ..JointState::default()
-        };
+    fn state(q: [f64; 2]) -> StateSample {
+        let mut s = StateSample::zero(2);
         s.q_rad[..2].copy_from_slice(&q);
         s
     }
@@ -275,39 +300,52 @@ mod tests {
         let mut wrong = state([0.0, 0.0]);
         wrong.dof = 3;
         assert_eq!(check_state(&wrong, &lim()), Some(SafeReason::WrongShape));
-        let mut f = ForceSensor {
-            axes: 2,
-            ..ForceSensor::default()
-        };
-        assert_eq!(check_force(&f, &lim()), None);
-        f.f_n[1] = f64::INFINITY;
-        assert_eq!(check_force(&f, &lim()), Some(SafeReason::NonFiniteForce));
-        f.f_n[1] = -2000.0;
-        assert_eq!(check_force(&f, &lim()), Some(SafeReason::ForceOutOfRange));
+        let mut w = WrenchSample::zero();
+        let task_f = |w: &WrenchSample| [w.force_n[1], w.force_n[2], 0.0, 0.0, 0.0, 0.0];
+        assert_eq!(check_force(&w, &task_f(&w), &lim()), None);
+        w.force_n[2] = f64::INFINITY;
+        assert_eq!(
+            check_force(&w, &task_f(&w), &lim()),
+            Some(SafeReason::NonFiniteForce)
+        );
+        w.force_n[2] = -2000.0;
+        assert_eq!(
+            check_force(&w, &task_f(&w), &lim()),
+            Some(SafeReason::ForceOutOfRange)
+        );
+        w.force_n[2] = 0.0;
+        w.moment_nm[0] = f64::NAN;
+        assert_eq!(
+            check_force(&w, &task_f(&w), &lim()),
+            Some(SafeReason::NonFiniteForce),
+            "a NaN anywhere in the wrench is refused, used or not"
+        );
+        w.moment_nm[0] = 0.0;
+        w.components = 3;
+        let mut needs = lim();
+        needs.needs_moment = true;
+        assert_eq!(
+            check_force(&w, &task_f(&w), &needs),
+            Some(SafeReason::WrongShape)
+        );
     }
 
     #[test]
     fn stale_window_is_counted_in_cycles_and_recovery_needs_good_cycles() {
         let mut s = Supervisor::new(3, 4);
-        assert_eq!(s.update(true, true, None, false).mode, ControllerMode::Run);
-        assert_eq!(
-            s.update(false, false, None, false).mode,
-            ControllerMode::Run
-        );
-        assert_eq!(
-            s.update(false, false, None, false).mode,
-            ControllerMode::Run
-        );
+        assert_eq!(s.update(true, true, None, false).mode, Mode::Run);
+        assert_eq!(s.update(false, false, None, false).mode, Mode::Run);
+        assert_eq!(s.update(false, false, None, false).mode, Mode::Run);
         let d = s.update(false, false, None, false);
         assert_eq!(
             (d.mode, d.entered_safe),
-            (ControllerMode::Safe, Some(SafeReason::StaleState))
+            (Mode::Safe, Some(SafeReason::StaleState))
         );
         for _ in 0..3 {
-            assert_eq!(s.update(true, true, None, false).mode, ControllerMode::Safe);
+            assert_eq!(s.update(true, true, None, false).mode, Mode::Safe);
         }
         let d = s.update(true, true, None, false);
-        assert!(d.resumed && d.mode == ControllerMode::Run);
+        assert!(d.resumed && d.mode == Mode::Run);
         assert_eq!(s.safe_entries(), 1);
     }
 
@@ -320,7 +358,7 @@ mod tests {
         s.update(true, true, Some(SafeReason::SeqBackwards), false);
         s.update(true, true, None, false);
         s.update(true, true, None, false);
-        assert_eq!(s.mode(), ControllerMode::Safe);
+        assert_eq!(s.mode(), Mode::Safe);
         assert!(s.update(true, true, None, false).resumed);
         assert_eq!(s.last_reason(), Some(SafeReason::NonFiniteForce));
     }

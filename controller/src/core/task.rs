@@ -7,6 +7,9 @@
 
 use serde::Deserialize;
 use tdyn_model::surface::SurfaceConfig;
+use tdyn_scenario::KeyError;
+
+use super::types::{AxisArray, MAX_AXES};
 
 /// `[task]` of the scenario file.
 #[derive(Debug, Clone, Deserialize, PartialEq)]
@@ -163,6 +166,16 @@ impl Channel {
         }
     }
 
+    /// Times at which the channel's value is extreme or changes course: 0 and every segment's
+    /// start and end (a quintic is monotonic in between).
+    pub fn breakpoints_s(&self) -> impl Iterator<Item = f64> + '_ {
+        core::iter::once(0.0).chain(
+            self.segments[..self.len]
+                .iter()
+                .flat_map(|q| [q.start_s, q.end_s]),
+        )
+    }
+
     /// Time after which the channel no longer changes [s].
     pub fn settled_after_s(&self) -> f64 {
         if self.len == 0 {
@@ -173,62 +186,66 @@ impl Channel {
     }
 }
 
-/// The whole task for `N` axes: a position channel and a force channel per axis.
+/// The whole task: a position channel and a force channel per task axis (at most
+/// [`MAX_AXES`]; the first `axes` are in use).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Task<const N: usize> {
-    position: [Channel; N],
-    force: [Channel; N],
+pub struct Task {
+    axes: usize,
+    position: [Channel; MAX_AXES],
+    force: [Channel; MAX_AXES],
     feedforward: Option<Feedforward>,
 }
 
-/// Setpoint of one instant: what the law tracks.
+/// Setpoint of one instant: what the law tracks, per task axis.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Setpoint<const N: usize> {
+pub struct Setpoint {
     /// Desired position `x_d` [m].
-    pub x_m: [f64; N],
+    pub x_m: AxisArray,
     /// Desired velocity `xd_d` [m/s].
-    pub xd_m_s: [f64; N],
+    pub xd_m_s: AxisArray,
     /// Desired acceleration `xdd_d` [m/s^2].
-    pub xdd_m_s2: [f64; N],
+    pub xdd_m_s2: AxisArray,
     /// Desired force `f_d` [N].
-    pub f_n: [f64; N],
+    pub f_n: AxisArray,
 }
 
-/// A task the config cannot describe. The message names the key.
-#[derive(Debug, Clone, thiserror::Error, PartialEq)]
-#[error("{key}: {message}")]
-pub struct TaskError {
-    /// Key path in the scenario file.
-    pub key: String,
-    /// What is wrong and what is expected.
-    pub message: String,
-}
-
-fn err(key: impl Into<String>, message: impl Into<String>) -> TaskError {
-    TaskError {
-        key: key.into(),
-        message: message.into(),
+impl Setpoint {
+    /// All zero.
+    pub fn zero() -> Setpoint {
+        Setpoint {
+            x_m: [0.0; MAX_AXES],
+            xd_m_s: [0.0; MAX_AXES],
+            xdd_m_s2: [0.0; MAX_AXES],
+            f_n: [0.0; MAX_AXES],
+        }
     }
 }
 
-impl<const N: usize> Task<N> {
-    /// Builds the task from its config, with `axes` the model's task axis names.
-    pub fn new(cfg: &TaskConfig, axes: &[&str; N]) -> Result<Task<N>, TaskError> {
-        let fixed = |key: &str, v: &[f64], unit: &str| -> Result<[f64; N], TaskError> {
-            if v.len() != N {
+fn err(key: impl Into<String>, message: impl Into<String>) -> KeyError {
+    KeyError::new(key, message)
+}
+
+impl Task {
+    /// Builds the task from its config (`[task]`; error keys are relative to it), with `axes`
+    /// the task axis names of the model and `duration_s` the scenario's length (no segment
+    /// may end after it).
+    pub fn new(cfg: &TaskConfig, axes: &[&str], duration_s: f64) -> Result<Task, KeyError> {
+        let n = axes.len().min(MAX_AXES);
+        let fixed = |key: &str, v: &[f64], unit: &str| -> Result<AxisArray, KeyError> {
+            if v.len() != n {
                 return Err(err(
-                    format!("task.{key}"),
+                    key,
                     format!(
-                        "expected {N} values [{unit}], one per axis ({}), got {}",
+                        "expected {n} values [{unit}], one per task axis ({}), got {}",
                         axes.join(", "),
                         v.len()
                     ),
                 ));
             }
-            let mut out = [0.0; N];
+            let mut out = [0.0; MAX_AXES];
             for (i, x) in v.iter().enumerate() {
                 if !x.is_finite() {
-                    return Err(err(format!("task.{key}[{i}]"), "must be a finite number"));
+                    return Err(err(format!("{key}[{i}]"), "must be a finite number"));
                 }
                 out[i] = *x;
             }
@@ -248,12 +265,12 @@ impl<const N: usize> Task<N> {
             .iter()
             .map(|s| (s.axis.as_str(), s.start_s, s.end_s, s.to_n))
             .collect();
-        add_segments(&mut position, &pos, axes, "position", "to_m")?;
-        add_segments(&mut force, &frc, axes, "force", "to_n")?;
+        add_segments(&mut position, &pos, axes, "position", "to_m", duration_s)?;
+        add_segments(&mut force, &frc, axes, "force", "to_n", duration_s)?;
         let feedforward = match &cfg.surface_feedforward {
             None => None,
             Some(ff) => {
-                let key = "task.surface_feedforward";
+                let key = "surface_feedforward";
                 let find = |name: &str, k: &str| {
                     axes.iter().position(|a| *a == name).ok_or_else(|| {
                         err(
@@ -288,21 +305,22 @@ impl<const N: usize> Task<N> {
             }
         };
         Ok(Task {
+            axes: n,
             position,
             force,
             feedforward,
         })
     }
 
+    /// Number of task axes.
+    pub fn axes(&self) -> usize {
+        self.axes
+    }
+
     /// The setpoint at task time `t_s`. Pure, no allocation.
-    pub fn at(&self, t_s: f64) -> Setpoint<N> {
-        let mut sp = Setpoint {
-            x_m: [0.0; N],
-            xd_m_s: [0.0; N],
-            xdd_m_s2: [0.0; N],
-            f_n: [0.0; N],
-        };
-        for i in 0..N {
+    pub fn at(&self, t_s: f64) -> Setpoint {
+        let mut sp = Setpoint::zero();
+        for i in 0..self.axes {
             let p = self.position[i].at(t_s);
             sp.x_m[i] = p.value;
             sp.xd_m_s[i] = p.rate;
@@ -324,23 +342,29 @@ impl<const N: usize> Task<N> {
 
     /// Time after which no setpoint changes [s].
     pub fn settled_after_s(&self) -> f64 {
-        self.position
+        self.position[..self.axes]
             .iter()
-            .chain(self.force.iter())
+            .chain(self.force[..self.axes].iter())
             .map(Channel::settled_after_s)
             .fold(0.0, f64::max)
     }
+
+    /// The position channel of axis `i` (for checks over the whole task, e.g. reach).
+    pub fn position_channel(&self, i: usize) -> &Channel {
+        &self.position[i]
+    }
 }
 
-fn add_segments<const N: usize>(
-    channels: &mut [Channel; N],
+fn add_segments(
+    channels: &mut [Channel; MAX_AXES],
     segs: &[(&str, f64, f64, f64)],
-    axes: &[&str; N],
+    axes: &[&str],
     table: &str,
     to_key: &str,
-) -> Result<(), TaskError> {
+    duration_s: f64,
+) -> Result<(), KeyError> {
     for (n, &(axis, start, end, to)) in segs.iter().enumerate() {
-        let key = format!("task.{table}[{n}]");
+        let key = format!("{table}[{n}]");
         let i = axes.iter().position(|a| *a == axis).ok_or_else(|| {
             err(
                 format!("{key}.axis"),
@@ -357,6 +381,14 @@ fn add_segments<const N: usize>(
             return Err(err(
                 format!("{key}.end_s"),
                 format!("must be later than start_s = {start} s, got {end}"),
+            ));
+        }
+        if end > duration_s {
+            return Err(err(
+                format!("{key}.end_s"),
+                format!(
+                    "ends at {end} s, after the scenario's end (scenario.duration_s = {duration_s} s): the move would be cut short; end it earlier or lengthen the scenario"
+                ),
             ));
         }
         if !to.is_finite() {
@@ -435,8 +467,8 @@ mod tests {
             stiffness_n_per_m: 1e6,
             surface: SurfaceConfig::paper(),
         });
-        let task = Task::<2>::new(&c, &["y", "z"]).unwrap();
-        let plain = Task::<2>::new(&paper(), &["y", "z"]).unwrap();
+        let task = Task::new(&c, &["y", "z"], 6.0).unwrap();
+        let plain = Task::new(&paper(), &["y", "z"], 6.0).unwrap();
         // On the flat: the penetration at -100 N, 0.1 mm.
         assert!((task.at(0.5).x_m[1] - (-1e-4)).abs() < 1e-15);
         // Mid-slope y_d = 2.5 at t = 2.5 s: z_s = -5 mm.
@@ -450,14 +482,14 @@ mod tests {
         let mut bad = c.clone();
         bad.surface_feedforward.as_mut().unwrap().stiffness_n_per_m = 0.0;
         assert_eq!(
-            Task::<2>::new(&bad, &["y", "z"]).unwrap_err().key,
-            "task.surface_feedforward.stiffness_n_per_m"
+            Task::new(&bad, &["y", "z"], 6.0).unwrap_err().key,
+            "surface_feedforward.stiffness_n_per_m"
         );
     }
 
     #[test]
     fn quintic_has_zero_rate_and_accel_at_both_ends_and_hits_the_target() {
-        let task = Task::<2>::new(&paper(), &["y", "z"]).unwrap();
+        let task = Task::new(&paper(), &["y", "z"], 6.0).unwrap();
         let a = task.at(1.0);
         assert_eq!(a.x_m[0], 2.05);
         assert_eq!((a.xd_m_s[0], a.xdd_m_s2[0]), (0.0, 0.0));
@@ -468,15 +500,15 @@ mod tests {
         let end = task.at(4.0);
         assert!((end.x_m[0] - 2.95).abs() < 1e-12 && end.xd_m_s[0] == 0.0);
         assert!(task.at(3.999_999).xdd_m_s2[0].abs() < 1e-4);
-        assert_eq!(task.at(6.0).f_n, [0.0, 0.0]);
-        assert_eq!(task.at(0.0).f_n, [0.0, -100.0]);
+        assert_eq!(task.at(6.0).f_n, [0.0; MAX_AXES]);
+        assert_eq!(task.at(0.0).f_n[..2], [0.0, -100.0]);
         assert!((task.at(6.0).x_m[1] - 0.05).abs() < 1e-15);
         assert_eq!(task.settled_after_s(), 5.0);
     }
 
     #[test]
     fn rate_is_the_derivative_of_value() {
-        let task = Task::<2>::new(&paper(), &["y", "z"]).unwrap();
+        let task = Task::new(&paper(), &["y", "z"], 6.0).unwrap();
         let h = 1e-6;
         for t in [1.3, 2.0, 3.7] {
             let fd = (task.at(t + h).x_m[0] - task.at(t - h).x_m[0]) / (2.0 * h);
@@ -491,8 +523,8 @@ mod tests {
         let mut c = paper();
         c.position[0].axis = "x".into();
         assert_eq!(
-            Task::<2>::new(&c, &["y", "z"]).unwrap_err().key,
-            "task.position[0].axis"
+            Task::new(&c, &["y", "z"], 6.0).unwrap_err().key,
+            "position[0].axis"
         );
         let mut c = paper();
         c.position[1] = PositionSegment {
@@ -501,23 +533,28 @@ mod tests {
             end_s: 5.0,
             to_m: 2.0,
         };
-        let e = Task::<2>::new(&c, &["y", "z"]).unwrap_err();
-        assert_eq!(e.key, "task.position[1].start_s");
-        assert!(e.message.contains("overlap"));
+        let e = Task::new(&c, &["y", "z"], 6.0).unwrap_err();
+        assert_eq!(e.key, "position[1].start_s");
+        assert!(e.problem.contains("overlap"));
         let mut c = paper();
         c.force[0].end_s = 4.0;
         assert_eq!(
-            Task::<2>::new(&c, &["y", "z"]).unwrap_err().key,
-            "task.force[0].end_s"
+            Task::new(&c, &["y", "z"], 6.0).unwrap_err().key,
+            "force[0].end_s"
         );
         let mut c = paper();
         c.start_f_n = vec![1.0];
         assert!(
-            Task::<2>::new(&c, &["y", "z"])
+            Task::new(&c, &["y", "z"], 6.0)
                 .unwrap_err()
-                .message
+                .problem
                 .contains("expected 2 values")
         );
+        let mut c = paper();
+        c.force[0].end_s = 6.5;
+        let e = Task::new(&c, &["y", "z"], 6.0).unwrap_err();
+        assert_eq!(e.key, "force[0].end_s");
+        assert!(e.problem.contains("after the scenario's end"), "{e}");
     }
 }
 
@@ -525,29 +562,33 @@ mod tests {
 /// where the arm is. The setpoint then starts at the measured position and force and joins
 /// the task along a quintic over `duration_s`, so the torque does not jump.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Blend<const N: usize> {
+pub struct Blend {
+    axes: usize,
     start_s: f64,
     duration_s: f64,
-    dx_m: [f64; N],
-    df_n: [f64; N],
+    dx_m: AxisArray,
+    df_n: AxisArray,
 }
 
-impl<const N: usize> Blend<N> {
-    /// A blend starting at `t_s` from `measured_x_m`/`measured_f_n` towards the setpoint `sp`.
+impl Blend {
+    /// A blend of `axes` task axes starting at `t_s` from `measured_x_m`/`measured_f_n`
+    /// towards the setpoint `sp`.
     pub fn start(
+        axes: usize,
         t_s: f64,
         duration_s: f64,
-        sp: &Setpoint<N>,
-        measured_x_m: [f64; N],
-        measured_f_n: [f64; N],
+        sp: &Setpoint,
+        measured_x_m: &AxisArray,
+        measured_f_n: &AxisArray,
     ) -> Self {
-        let mut dx_m = [0.0; N];
-        let mut df_n = [0.0; N];
-        for i in 0..N {
+        let mut dx_m = [0.0; MAX_AXES];
+        let mut df_n = [0.0; MAX_AXES];
+        for i in 0..axes {
             dx_m[i] = measured_x_m[i] - sp.x_m[i];
             df_n[i] = measured_f_n[i] - sp.f_n[i];
         }
         Blend {
+            axes,
             start_s: t_s,
             duration_s: duration_s.max(1e-6),
             dx_m,
@@ -556,7 +597,7 @@ impl<const N: usize> Blend<N> {
     }
 
     /// `sp` with the remaining offset applied at `t_s`; `None` once the blend is over.
-    pub fn apply(&self, t_s: f64, sp: &Setpoint<N>) -> Option<Setpoint<N>> {
+    pub fn apply(&self, t_s: f64, sp: &Setpoint) -> Option<Setpoint> {
         let d = self.duration_s;
         let tau = (t_s - self.start_s) / d;
         if tau >= 1.0 {
@@ -568,7 +609,7 @@ impl<const N: usize> Blend<N> {
         let dr = -30.0 * tau * tau * (1.0 - tau) * (1.0 - tau) / d;
         let ddr = -60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau) / (d * d);
         let mut out = *sp;
-        for i in 0..N {
+        for i in 0..self.axes {
             out.x_m[i] += self.dx_m[i] * r;
             out.xd_m_s[i] += self.dx_m[i] * dr;
             out.xdd_m_s2[i] += self.dx_m[i] * ddr;
@@ -584,17 +625,16 @@ mod blend_tests {
 
     #[test]
     fn blend_starts_at_the_measurement_and_ends_on_the_task() {
-        let sp = Setpoint {
-            x_m: [2.0, 0.0],
-            xd_m_s: [0.0; 2],
-            xdd_m_s2: [0.0; 2],
-            f_n: [0.0, -100.0],
-        };
-        let b = Blend::start(3.0, 1.0, &sp, [2.1, 0.05], [0.0, 0.0]);
+        let mut sp = Setpoint::zero();
+        sp.x_m[0] = 2.0;
+        sp.f_n[1] = -100.0;
+        let mut x = [0.0; MAX_AXES];
+        x[..2].copy_from_slice(&[2.1, 0.05]);
+        let b = Blend::start(2, 3.0, 1.0, &sp, &x, &[0.0; MAX_AXES]);
         let at0 = b.apply(3.0, &sp).unwrap();
         assert!((at0.x_m[0] - 2.1).abs() < 1e-12 && (at0.x_m[1] - 0.05).abs() < 1e-12);
-        assert_eq!(at0.f_n, [0.0, 0.0]);
-        assert_eq!(at0.xd_m_s, [0.0, 0.0]);
+        assert_eq!(at0.f_n, [0.0; MAX_AXES]);
+        assert_eq!(at0.xd_m_s, [0.0; MAX_AXES]);
         let mid = b.apply(3.5, &sp).unwrap();
         assert!((mid.x_m[0] - 2.05).abs() < 1e-12);
         assert!(b.apply(4.0, &sp).is_none());

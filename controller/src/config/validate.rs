@@ -1,0 +1,576 @@
+//! Validation: the raw tables of [`super::schema`] become [`Validated`], the form the core and
+//! the shell use ("parse, don't validate"). Every refusal names the key and says what to
+//! give instead; values that are each fine but cannot work together are refused here too
+//! (a task out of reach, periods that differ between plant and controller, a start pose the
+//! watchdog would refuse, a segment past the scenario's end).
+
+use tdyn_analysis::SosFilter;
+use tdyn_model::{Elbow, TwoLinkPlanar};
+use tdyn_rt::RtSettings;
+use tdyn_scenario::check::{self, per};
+use tdyn_scenario::{ConfigError, KeyError, parse_toml};
+
+use super::schema::{ControllerConfig, ControllerFile, ScenarioMeta, Tick};
+use super::stability::check_contact_stability;
+use crate::core::CoreConfig;
+use crate::core::law::{Law, LawConfig, PlanarLaw};
+use crate::core::safety::InputLimits;
+use crate::core::task::Task;
+use crate::core::types::{MAX_AXES, MAX_JOINTS};
+
+/// Task axis names of the planar two-link arm.
+pub const PLANAR2_AXES: [&str; 2] = ["y", "z"];
+
+/// Longest task [s] (115 days): task time stays exact in `f64` to well below a microsecond.
+pub const MAX_DURATION_S: f64 = 1.0e7;
+
+/// The stiffest environment the start-up check accepts as an expectation [N/m]; beyond it the
+/// numbers stop meaning anything physical (steel on steel is about 1e9).
+pub const MAX_STIFFNESS_N_PER_M: f64 = 1.0e12;
+
+/// What the shell needs, validated (it never reads the raw tables).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ShellSettings {
+    /// Control period [ns].
+    pub period_ns: u64,
+    /// What releases a cycle.
+    pub tick: Tick,
+    /// How long to wait for the plant's first state [ns].
+    pub wait_for_plant_ns: u64,
+    /// controller_status every this many cycles.
+    pub status_every_cycles: u64,
+    /// Lockstep: no state for this long is staleness [ns].
+    pub lockstep_timeout_ns: u64,
+    /// No state for this long ends a task run [ns].
+    pub plant_lost_ns: u64,
+    /// Real-time treatment of the loop thread.
+    pub rt: RtSettings,
+    /// Joints the plant must have.
+    pub dof: usize,
+}
+
+/// Everything the controller needs, validated.
+#[derive(Debug, Clone)]
+pub struct Validated {
+    /// `[scenario]`.
+    pub meta: ScenarioMeta,
+    /// The raw `[controller]` (for reports; the loop uses the validated fields).
+    pub raw: ControllerConfig,
+    /// The controller's arm model.
+    pub model: TwoLinkPlanar,
+    /// Law gains and discretized compensators.
+    pub law: LawConfig<2>,
+    /// The task.
+    pub task: Task,
+    /// The core's settings.
+    pub core: CoreConfig,
+    /// Validity limits of the inputs.
+    pub limits: InputLimits,
+    /// The shell's settings.
+    pub shell: ShellSettings,
+    /// Where it came from.
+    pub file: String,
+}
+
+impl Validated {
+    /// Parses and validates scenario `text` from `file`.
+    pub fn from_text(file: &str, text: &str) -> Result<Validated, ConfigError> {
+        let parsed: ControllerFile = parse_toml(file, text)?;
+        Validated::new(file, parsed)
+    }
+
+    /// Validates an already parsed file.
+    pub fn new(file: &str, parsed: ControllerFile) -> Result<Validated, ConfigError> {
+        let at = |table: &'static str| move |e: KeyError| e.in_file(file, table);
+        let c = &parsed.controller;
+        let meta = parsed.scenario.clone();
+        check::within("duration_s", meta.duration_s, 1e-3, MAX_DURATION_S, "s")
+            .map_err(at("scenario"))?;
+        let period_s = check::within("period_s", c.period_s, 1e-5, 0.1, "s (0.001 for 1 kHz)")
+            .map_err(at("controller"))?;
+        check::within("wait_for_plant_s", c.wait_for_plant_s, 1e-3, 86_400.0, "s")
+            .map_err(at("controller"))?;
+        check::count("status_every_cycles", c.status_every_cycles, 1, 1_000_000)
+            .map_err(at("controller"))?;
+        c.model
+            .validate()
+            .map_err(|pe| KeyError::new(pe.key, pe.problem).in_file(file, "controller.model"))?;
+        let model = TwoLinkPlanar::new(c.model)
+            .map_err(|pe| KeyError::new(pe.key, pe.problem).in_file(file, "controller.model"))?;
+        let dof = 2;
+        let axes = PLANAR2_AXES.len();
+        let law = validate_axes(c, &PLANAR2_AXES).map_err(at("controller"))?;
+        validate_inverse(c).map_err(at("controller.inverse"))?;
+        let w = &c.watchdog;
+        let wd = "controller.watchdog";
+        check::count("stale_cycles", w.stale_cycles, 1, 1_000_000).map_err(at(wd))?;
+        check::count("recover_cycles", w.recover_cycles, 1, 10_000_000).map_err(at(wd))?;
+        check::within(
+            "lockstep_timeout_s",
+            w.lockstep_timeout_s,
+            1e-3,
+            3600.0,
+            "s",
+        )
+        .map_err(at(wd))?;
+        check::within("plant_lost_s", w.plant_lost_s, 1e-3, 86_400.0, "s").map_err(at(wd))?;
+        if w.plant_lost_s < w.lockstep_timeout_s {
+            return Err(ConfigError::new(
+                file,
+                format!("{wd}.plant_lost_s"),
+                format!(
+                    "must be at least lockstep_timeout_s = {} s (the plant counts as lost only after it was stale), got {}",
+                    w.lockstep_timeout_s, w.plant_lost_s
+                ),
+            ));
+        }
+        let q_limit: [f64; MAX_JOINTS] = per(
+            "q_limit_rad",
+            &w.q_limit_rad,
+            dof,
+            "joint",
+            "rad",
+            check::positive,
+        )
+        .map_err(at(wd))?;
+        let qd_limit: [f64; MAX_JOINTS] = per(
+            "qd_limit_rad_s",
+            &w.qd_limit_rad_s,
+            dof,
+            "joint",
+            "rad/s",
+            check::positive,
+        )
+        .map_err(at(wd))?;
+        let f_limit: [f64; MAX_AXES] = per(
+            "f_limit_n",
+            &w.f_limit_n,
+            axes,
+            "task axis",
+            "N",
+            check::positive,
+        )
+        .map_err(at(wd))?;
+        let lim = "controller.limits";
+        let tau_max: [f64; MAX_JOINTS] = per(
+            "tau_max_nm",
+            &c.limits.tau_max_nm,
+            dof,
+            "joint",
+            "N m",
+            check::positive,
+        )
+        .map_err(at(lim))?;
+        let rate: [f64; MAX_JOINTS] = per(
+            "tau_rate_max_nm_per_s",
+            &c.limits.tau_rate_max_nm_per_s,
+            dof,
+            "joint",
+            "N m/s",
+            check::positive,
+        )
+        .map_err(at(lim))?;
+        let safe_damping: [f64; MAX_JOINTS] = per(
+            "damping_nms_per_rad",
+            &c.safe.damping_nms_per_rad,
+            dof,
+            "joint",
+            "N m s/rad",
+            check::positive,
+        )
+        .map_err(at("controller.safe"))?;
+        let env = &c.expected_environment;
+        let ee = "controller.expected_environment";
+        check::within(
+            "stiffness_n_per_m",
+            env.stiffness_n_per_m,
+            0.0,
+            MAX_STIFFNESS_N_PER_M,
+            "N/m",
+        )
+        .map_err(at(ee))?;
+        check::within("damping_ns_per_m", env.damping_ns_per_m, 0.0, 1e9, "N s/m")
+            .map_err(at(ee))?;
+        check::within("mass_kg", env.mass_kg, 0.0, 1e6, "kg").map_err(at(ee))?;
+        c.rt.validate()
+            .map_err(|m| ConfigError::new(file, "controller.rt", m))?;
+        if !c.allow_unstable {
+            for name in PLANAR2_AXES {
+                check_contact_stability(name, &c.axes[name], period_s, c.discretization, env)
+                    .map_err(|m| ConfigError::new(file, format!("controller.axes.{name}"), m))?;
+            }
+        }
+        let task = Task::new(&parsed.task, &PLANAR2_AXES, meta.duration_s).map_err(at("task"))?;
+        check_reach(&model, &task, meta.duration_s).map_err(at("task"))?;
+        if let Some(plant) = &parsed.plant {
+            check_against_plant(plant, period_s, &model, &q_limit).map_err(at("plant"))?;
+        }
+        let limits = InputLimits {
+            dof,
+            axes,
+            needs_moment: false,
+            q_rad: q_limit,
+            qd_rad_s: qd_limit,
+            f_n: f_limit,
+        };
+        let mut step_max = [0.0; MAX_JOINTS];
+        for i in 0..dof {
+            step_max[i] = rate[i] * period_s;
+        }
+        let secs = |s: f64| (s * 1e9).round() as u64;
+        Ok(Validated {
+            meta,
+            raw: c.clone(),
+            model,
+            law,
+            task,
+            core: CoreConfig {
+                period_s,
+                safe_damping,
+                tau_max_nm: tau_max,
+                tau_step_max_nm: step_max,
+                stale_cycles: w.stale_cycles,
+                recover_cycles: w.recover_cycles,
+            },
+            limits,
+            shell: ShellSettings {
+                period_ns: secs(period_s),
+                tick: c.tick,
+                wait_for_plant_ns: secs(c.wait_for_plant_s),
+                status_every_cycles: c.status_every_cycles,
+                lockstep_timeout_ns: secs(w.lockstep_timeout_s),
+                plant_lost_ns: secs(w.plant_lost_s),
+                rt: c.rt.clone(),
+                dof,
+            },
+            file: file.to_string(),
+        })
+    }
+
+    /// Number of cycles of the task.
+    pub fn task_cycles(&self) -> u64 {
+        (self.meta.duration_s / self.core.period_s).round() as u64
+    }
+
+    /// The control law this configuration describes (built once, at start-up).
+    pub fn build_law(&self) -> Box<dyn Law> {
+        Box::new(PlanarLaw::new(self.model, self.law.clone()))
+    }
+}
+
+/// Gains and compensators of every task axis.
+fn validate_axes(c: &ControllerConfig, axes: &[&str; 2]) -> Result<LawConfig<2>, KeyError> {
+    for name in c.axes.keys() {
+        if !axes.contains(&name.as_str()) {
+            return Err(KeyError::new(
+                format!("axes.{name}"),
+                format!(
+                    "unknown axis: the planar arm has axes {}",
+                    axes.join(" and ")
+                ),
+            ));
+        }
+    }
+    let mut kp = [0.0; 2];
+    let mut kv = [0.0; 2];
+    let mut h = [SosFilter::zero(); 2];
+    for (i, name) in axes.iter().enumerate() {
+        let key = format!("axes.{name}");
+        let a = c.axes.get(*name).ok_or_else(|| {
+            KeyError::new(
+                &key,
+                "missing: give kp_per_s2, kv_per_s, h_num and h_den (h_num = [0.0] for a pure position axis)",
+            )
+        })?;
+        // G(s) = s^2 + Kv s + Kp is stable iff Kp > 0 and Kv > 0.
+        kp[i] = check::within(
+            &format!("{key}.kp_per_s2"),
+            a.kp_per_s2,
+            1e-12,
+            1e12,
+            "1/s^2",
+        )
+        .map_err(|e| KeyError::new(e.key, format!("{} (free motion must be stable)", e.problem)))?;
+        kv[i] = check::within(&format!("{key}.kv_per_s"), a.kv_per_s, 1e-12, 1e9, "1/s").map_err(
+            |e| KeyError::new(e.key, format!("{} (free motion must be stable)", e.problem)),
+        )?;
+        if a.h_num.is_empty() {
+            return Err(KeyError::new(
+                format!("{key}.h_num"),
+                "is empty: give the numerator of H (highest power of s first), or h_num = [0.0] for a pure position axis (H = 0)",
+            ));
+        }
+        if a.h_den.is_empty() {
+            return Err(KeyError::new(
+                format!("{key}.h_den"),
+                "is empty: give the denominator of H (highest power of s first), [1.0] for H = 0",
+            ));
+        }
+        let num_is_zero = a.h_num.iter().all(|v| *v == 0.0);
+        h[i] = if num_is_zero
+            && a.h_den.iter().all(|v| v.is_finite())
+            && a.h_den.iter().any(|v| *v != 0.0)
+        {
+            SosFilter::zero()
+        } else {
+            SosFilter::design(&a.h_num, &a.h_den, c.period_s, c.discretization)
+                .map_err(|fe| KeyError::new(format!("{key}.h_num / h_den"), fe.to_string()))?
+        };
+    }
+    Ok(LawConfig {
+        kp,
+        kv,
+        h,
+        sigma_min_m_per_rad: c.inverse.sigma_min_m_per_rad,
+        dls_lambda_max: c.inverse.dls_lambda_max,
+    })
+}
+
+fn validate_inverse(c: &ControllerConfig) -> Result<(), KeyError> {
+    let inv = &c.inverse;
+    check::within(
+        "sigma_min_m_per_rad",
+        inv.sigma_min_m_per_rad,
+        0.0,
+        1e3,
+        "m/rad",
+    )?;
+    check::within("dls_lambda_max", inv.dls_lambda_max, 1e-9, 1e3, "m/rad")?;
+    Ok(())
+}
+
+/// Every position the task asks for must be reachable: the desired tip at every sampled
+/// instant (10 ms apart, and every segment boundary) lies within the arm's annulus. Keys are
+/// relative to `[task]`.
+fn check_reach(model: &TwoLinkPlanar, task: &Task, duration_s: f64) -> Result<(), KeyError> {
+    let [l1, l2] = model.params().link_length_m;
+    let (r_min, r_max) = ((l1 - l2).abs(), l1 + l2);
+    let step = 0.01_f64.min(duration_s);
+    let n = (duration_s / step).ceil() as u64;
+    let times = (0..=n).map(|k| (k as f64 * step).min(duration_s)).chain(
+        (0..task.axes()).flat_map(|i| task.position_channel(i).breakpoints_s().collect::<Vec<_>>()),
+    );
+    for t in times {
+        let sp = task.at(t);
+        let r = sp.x_m[0].hypot(sp.x_m[1]);
+        if !(r_min..=r_max).contains(&r) {
+            let key = if t == 0.0 { "start_x_m" } else { "position" };
+            return Err(KeyError::new(
+                key,
+                format!(
+                    "the desired tip ({:.4}, {:.4}) m at t = {t:.3} s is {r:.4} m from the base, outside the arm's reach ({r_min} m to {r_max} m): move the task's positions within reach",
+                    sp.x_m[0], sp.x_m[1]
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// What must agree with the plant's table of the same scenario file: the period, and the
+/// start pose must pass the controller's watchdog. Keys are relative to `[plant]`.
+fn check_against_plant(
+    plant: &toml::Value,
+    period_s: f64,
+    model: &TwoLinkPlanar,
+    q_limit: &[f64; MAX_JOINTS],
+) -> Result<(), KeyError> {
+    if let Some(p) = plant.get("period_s").and_then(toml::Value::as_float)
+        && (p - period_s).abs() > 1e-12 * period_s
+    {
+        return Err(KeyError::new(
+            "period_s",
+            format!(
+                "is {p} s but controller.period_s is {period_s} s: plant and controller must run at the same period (one torque answers each state)"
+            ),
+        ));
+    }
+    let start = plant.get("start");
+    let tip = start
+        .and_then(|s| s.get("tip_m"))
+        .and_then(toml::Value::as_array)
+        .map(|a| {
+            a.iter()
+                .filter_map(toml::Value::as_float)
+                .collect::<Vec<_>>()
+        });
+    let elbow = match start
+        .and_then(|s| s.get("elbow"))
+        .and_then(toml::Value::as_str)
+    {
+        Some("down") => Elbow::Down,
+        _ => Elbow::Up,
+    };
+    if let Some(tip) = tip
+        && tip.len() == 2
+        && let Ok(q) = model.inverse_kinematics([tip[0], tip[1]], elbow)
+    {
+        for i in 0..2 {
+            if q[i].abs() > q_limit[i] {
+                return Err(KeyError::new(
+                    "start.tip_m",
+                    format!(
+                        "puts joint {} at {:.4} rad, beyond controller.watchdog.q_limit_rad[{i}] = {} rad: the controller would refuse the plant's first state; widen the limit or move the start",
+                        i + 1,
+                        q[i],
+                        q_limit[i]
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::PAPER_SCENARIO;
+
+    #[test]
+    fn built_in_paper_scenario_is_valid() {
+        let v = Validated::from_text("paper", PAPER_SCENARIO).unwrap();
+        assert_eq!(v.task_cycles(), 6000);
+        assert_eq!(v.law.kp, [400.0, 400.0]);
+        assert!(v.law.h[0].is_zero());
+        assert_eq!(v.law.h[1].order(), 2);
+    }
+
+    fn with(old: &str, new: &str) -> String {
+        assert!(
+            PAPER_SCENARIO.contains(old),
+            "test fixture: {old:?} not in the paper scenario"
+        );
+        PAPER_SCENARIO.replacen(old, new, 1)
+    }
+
+    #[test]
+    fn wrong_type_names_key_line_and_expectation() {
+        let text = with("kp_per_s2 = 400.0", "kp_per_s2 = \"fast\"");
+        let err = Validated::from_text("s.toml", &text).unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.starts_with("s.toml:"), "{msg}");
+        assert!(msg.contains("float") || msg.contains("f64"), "{msg}");
+    }
+
+    #[test]
+    fn unknown_key_is_refused() {
+        let text = with("kp_per_s2 = 400.0", "kp_per_s2 = 400.0\nkpp = 1.0");
+        let msg = Validated::from_text("s.toml", &text)
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("unknown field `kpp`"), "{msg}");
+    }
+
+    #[test]
+    fn missing_key_is_named() {
+        let text = with("period_s = 0.001            # 1 kHz", "");
+        let msg = Validated::from_text("s.toml", &text)
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("missing field `period_s`"), "{msg}");
+    }
+
+    #[test]
+    fn non_positive_gain_names_the_axis_key() {
+        let text = with("kv_per_s = 40.0", "kv_per_s = -40.0");
+        let err = Validated::from_text("s.toml", &text).unwrap_err();
+        assert!(err.key.ends_with(".kv_per_s"), "{err}");
+    }
+
+    fn refused(text: &str) -> ConfigError {
+        Validated::from_text("s.toml", text).unwrap_err()
+    }
+
+    #[test]
+    fn values_that_cannot_work_together_are_refused_naming_the_key() {
+        // A task position out of reach (the arm reaches 4 m).
+        let e = refused(&with("to_m = 2.95", "to_m = 4.5"));
+        assert_eq!(e.key, "task.position", "{e}");
+        assert!(e.message.contains("outside the arm's reach"), "{e}");
+        let e = refused(&with("start_x_m = [2.05, 0.0]", "start_x_m = [5.0, 0.0]"));
+        assert_eq!(e.key, "task.start_x_m", "{e}");
+        // Plant and controller periods differ.
+        let e = refused(&with(
+            "period_s = 0.001            # state publish period",
+            "period_s = 0.002            # state publish period",
+        ));
+        assert_eq!(e.key, "plant.period_s", "{e}");
+        // The plant's start pose violates the watchdog.
+        let e = refused(&with(
+            "q_limit_rad = [6.2832, 6.2832]",
+            "q_limit_rad = [6.2832, 1.0]",
+        ));
+        assert_eq!(e.key, "plant.start.tip_m", "{e}");
+        // A segment past the scenario's end.
+        let e = refused(&with("duration_s = 6.0", "duration_s = 4.8"));
+        assert!(
+            e.key.starts_with("task.") && e.key.ends_with(".end_s"),
+            "{e}"
+        );
+        // An empty numerator would silently turn force control off.
+        let e = refused(&with("h_num = [0.0640, 2.5600, 25.600]", "h_num = []"));
+        assert_eq!(e.key, "controller.axes.z.h_num", "{e}");
+        // More values than joints.
+        let e = refused(&with(
+            "tau_max_nm = [1500.0, 1500.0]             #",
+            "tau_max_nm = [1500.0, 1500.0, 9.0]             #",
+        ));
+        assert_eq!(e.key, "controller.limits.tau_max_nm", "{e}");
+        assert!(e.message.contains("expected 2 values"), "{e}");
+        // Extreme numbers.
+        let e = refused(&with(
+            "stiffness_n_per_m = 1.0e6\ndamping_ns_per_m = 0.0\nmass_kg = 0.0\n\n[controller.watchdog]",
+            "stiffness_n_per_m = 1.0e300\ndamping_ns_per_m = 0.0\nmass_kg = 0.0\n\n[controller.watchdog]",
+        ));
+        assert_eq!(
+            e.key, "controller.expected_environment.stiffness_n_per_m",
+            "{e}"
+        );
+        let e = refused(&with("duration_s = 6.0", "duration_s = 1e300"));
+        assert_eq!(e.key, "scenario.duration_s", "{e}");
+    }
+
+    #[test]
+    fn unstable_compensator_is_refused_with_its_roots_unless_allowed() {
+        // Ten times the paper's numerator: the contact loop goes unstable at 1 kHz.
+        let text = with(
+            "h_num = [0.0640, 2.5600, 25.600]",
+            "h_num = [0.640, 25.600, 256.00]",
+        );
+        let err = Validated::from_text("s.toml", &text).unwrap_err();
+        assert_eq!(err.key, "controller.axes.z", "{err}");
+        assert!(
+            err.message.contains("unstable") && err.message.contains("largest |z|"),
+            "{err}"
+        );
+        let allowed = text.replacen(
+            "status_every_cycles = 100   # controller_status",
+            "allow_unstable = true\nstatus_every_cycles = 100   # controller_status",
+            1,
+        );
+        assert!(Validated::from_text("s.toml", &allowed).is_ok());
+        // A stiffer expected environment than the design tolerates is refused too.
+        let stiff = with(
+            "stiffness_n_per_m = 1.0e6\ndamping_ns_per_m = 0.0\nmass_kg = 0.0\n\n[controller.watchdog]",
+            "stiffness_n_per_m = 1.0e8\ndamping_ns_per_m = 0.0\nmass_kg = 0.0\n\n[controller.watchdog]",
+        );
+        assert!(
+            Validated::from_text("s.toml", &stiff)
+                .unwrap_err()
+                .message
+                .contains("K_E = 100000000")
+        );
+    }
+
+    #[test]
+    fn improper_compensator_is_refused() {
+        let text = with(
+            "h_num = [0.0640, 2.5600, 25.600]",
+            "h_num = [1.0, 0.0640, 2.5600, 25.600]",
+        );
+        let err = Validated::from_text("s.toml", &text).unwrap_err();
+        assert!(err.key.contains("axes.z.h_num"), "{err}");
+        assert!(err.message.contains("proper"), "{err}");
+    }
+}

@@ -1,0 +1,243 @@
+//! The pure controller core: no clocks, IPC, threads or files; nothing here allocates in a
+//! cycle or fails. The shell feeds [`ControllerCore::cycle`] what the [`tracker`] judged and
+//! gets the command back.
+//!
+//! - [`types`]: the core's own sample, mode and flag types (the shell converts the wire).
+//! - [`tracker`]: sequence numbers, task time, which plant is followed, input faults.
+//! - [`safety`]: input validation and the run/safe supervisor.
+//! - [`task`]: set-point trajectories from the scenario, and the resume blend.
+//! - [`law`]: computed torque with high-order target dynamics (SPEC section 1), behind the
+//!   [`law::Law`] trait.
+//! - [`conditioning`]: NaN fallback, saturation and rate limit of the torque.
+
+pub mod conditioning;
+pub mod law;
+pub mod safety;
+pub mod task;
+pub mod tracker;
+pub mod types;
+
+use conditioning::{ConditioningCounters, TorqueConditioner};
+use law::Law;
+use safety::{SafeReason, Supervisor};
+use task::{Blend, Setpoint, Task};
+use tracker::Tracked;
+use types::{AxisArray, JointArray, MAX_JOINTS, Mode, StateSample, WrenchSample, flags};
+
+/// How long the set-point takes to rejoin the task after safe mode [s].
+pub const RESUME_BLEND_S: f64 = 1.0;
+
+/// The core's fixed settings (validated by the config).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CoreConfig {
+    /// Control period [s].
+    pub period_s: f64,
+    /// Safe-law joint damping [N m s/rad].
+    pub safe_damping: JointArray,
+    /// Torque saturation [N m].
+    pub tau_max_nm: JointArray,
+    /// Largest torque change per cycle [N m].
+    pub tau_step_max_nm: JointArray,
+    /// Cycles without a new state (or force) before safe mode.
+    pub stale_cycles: u64,
+    /// Good cycles in a row before leaving safe mode.
+    pub recover_cycles: u64,
+}
+
+/// What a cycle sees: the tracker's judgement and the samples the law may use.
+#[derive(Debug, Clone, Copy)]
+pub struct CycleInput<'a> {
+    /// The tracker's judgement of this release.
+    pub tracked: &'a Tracked,
+    /// The last valid state.
+    pub state: &'a StateSample,
+    /// The newest state received (the one the torque answers); its plant report says whether
+    /// the plant applies our torques.
+    pub newest: &'a StateSample,
+    /// The last valid force reading.
+    pub force: &'a WrenchSample,
+    /// The first cycle of this controller.
+    pub first: bool,
+}
+
+/// What a cycle produced: the command, and what it tracked and saw (for the record, the
+/// trace and the status).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CycleOutput {
+    /// The law that ran.
+    pub mode: Mode,
+    /// The torque to publish [N m].
+    pub tau_nm: JointArray,
+    /// [`flags`] of the command.
+    pub flags: u32,
+    /// Task time [s].
+    pub t_s: f64,
+    /// Set on the cycle the controller entered safe mode.
+    pub entered_safe: Option<SafeReason>,
+    /// Set on the cycle it returned to run mode.
+    pub resumed: bool,
+    /// Set on the first cycle with a near-singular Jacobian.
+    pub first_singular: bool,
+    /// The set-point tracked (the blended one while rejoining the task).
+    pub setpoint: Setpoint,
+    /// Task-space position of the tool.
+    pub x: AxisArray,
+    /// Sensed force per task axis.
+    pub f: AxisArray,
+    /// Compensator output per task axis.
+    pub h_out: AxisArray,
+    /// Tool position, world coordinates [m].
+    pub tool_position_m: [f64; 3],
+    /// Orientation error [rad].
+    pub rot_err_rad: [f64; 3],
+}
+
+/// The core: supervisor, task, law and conditioning, run once per cycle.
+#[derive(Debug)]
+pub struct ControllerCore {
+    cfg: CoreConfig,
+    dof: usize,
+    axes: usize,
+    law: Box<dyn Law>,
+    task: Task,
+    supervisor: Supervisor,
+    conditioner: TorqueConditioner,
+    blend: Option<Blend>,
+    near_singular: u64,
+    reseeds: u64,
+}
+
+impl ControllerCore {
+    /// A core running `law` on `task`. Built once at start-up (the only allocation is the
+    /// law's box).
+    pub fn new(cfg: CoreConfig, law: Box<dyn Law>, task: Task) -> ControllerCore {
+        let dof = law.dof();
+        ControllerCore {
+            dof,
+            axes: law.axes(),
+            conditioner: TorqueConditioner::new(dof, cfg.tau_max_nm, cfg.tau_step_max_nm),
+            supervisor: Supervisor::new(cfg.stale_cycles, cfg.recover_cycles),
+            cfg,
+            law,
+            task,
+            blend: None,
+            near_singular: 0,
+            reseeds: 0,
+        }
+    }
+
+    /// The law (for the shell's final command: gravity compensation).
+    pub fn law(&self) -> &dyn Law {
+        self.law.as_ref()
+    }
+
+    /// The supervisor (counts for status and summary).
+    pub fn supervisor(&self) -> &Supervisor {
+        &self.supervisor
+    }
+
+    /// Torque interventions so far.
+    pub fn conditioning(&self) -> ConditioningCounters {
+        self.conditioner.counters()
+    }
+
+    /// Cycles with a near-singular Jacobian so far.
+    pub fn near_singular_cycles(&self) -> u64 {
+        self.near_singular
+    }
+
+    /// Times the rate limit restarted from the plant's applied torque.
+    pub fn reseeds(&self) -> u64 {
+        self.reseeds
+    }
+
+    /// One cycle. Pure apart from the core's own state; never allocates.
+    pub fn cycle(&mut self, inp: &CycleInput<'_>) -> CycleOutput {
+        let tr = inp.tracked;
+        let decision =
+            self.supervisor
+                .update(tr.state_fresh, tr.force_fresh, tr.fault, tr.stale_now);
+        let q = &inp.state.q_rad;
+        let qd = &inp.state.qd_rad_s;
+        let t_s = tr.task_cycle as f64 * self.cfg.period_s;
+        let task_sp = self.task.at(t_s);
+        let g = self.law.gravity_torques(q);
+        let mut safe_tau = [0.0; MAX_JOINTS];
+        for i in 0..self.dof {
+            safe_tau[i] = g[i] - self.cfg.safe_damping[i] * qd[i];
+        }
+        let mut out_flags = 0;
+        // Every resumption starts the rate limit from what the plant applies: our first
+        // cycle, a return from safe mode, and a plant that is not applying our torques
+        // (braked before us, or gone to its safe torque while we were stalled or away).
+        let plant = &inp.newest.plant;
+        if inp.first || decision.resumed || plant.safe_torque || plant.braked {
+            self.conditioner.seed(&inp.newest.tau_applied_nm);
+            self.reseeds += 1;
+            out_flags |= flags::RESEEDED;
+        }
+        let mut out = CycleOutput {
+            mode: decision.mode,
+            tau_nm: safe_tau,
+            flags: 0,
+            t_s,
+            entered_safe: decision.entered_safe,
+            resumed: decision.resumed,
+            first_singular: false,
+            setpoint: task_sp,
+            x: [0.0; types::MAX_AXES],
+            f: self.law.task_force(inp.force),
+            h_out: [0.0; types::MAX_AXES],
+            tool_position_m: [0.0; 3],
+            rot_err_rad: [0.0; 3],
+        };
+        let raw_tau = match decision.mode {
+            Mode::Run => {
+                if decision.resumed {
+                    self.law.reset();
+                    let x = self.law.task_position(q);
+                    self.blend = Some(Blend::start(
+                        self.axes,
+                        t_s,
+                        RESUME_BLEND_S,
+                        &task_sp,
+                        &x,
+                        &out.f,
+                    ));
+                }
+                let sp = match self.blend.as_ref().and_then(|b| b.apply(t_s, &task_sp)) {
+                    Some(sp) => sp,
+                    None => {
+                        self.blend = None;
+                        task_sp
+                    }
+                };
+                out.setpoint = sp;
+                let step = self.law.step(q, qd, inp.force, &sp);
+                if step.near_singular {
+                    out_flags |= flags::NEAR_SINGULAR;
+                    self.near_singular += 1;
+                    out.first_singular = self.near_singular == 1;
+                }
+                out.x = step.x;
+                out.h_out = step.h_out;
+                out.tool_position_m = step.tool_position_m;
+                out.rot_err_rad = step.rot_err_rad;
+                step.tau_nm
+            }
+            Mode::Safe | Mode::Stopped => {
+                out.x = self.law.task_position(q);
+                out.tool_position_m = self.law.tool_position(q);
+                safe_tau
+            }
+        };
+        let (tau, cond_flags) = self.conditioner.condition(raw_tau, safe_tau);
+        out_flags |= cond_flags;
+        if tr.force_stale {
+            out_flags |= flags::FORCE_STALE;
+        }
+        out.tau_nm = tau;
+        out.flags = out_flags;
+        out
+    }
+}
