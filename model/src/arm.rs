@@ -126,4 +126,8 @@ pub trait Arm: core::fmt::Debug + Send + Sync {
     fn tool_pose(&self, q: &Joints) -> ToolPose;
     /// Gravity torques alone, `g(q)` \[N m\] (the safe law's gravity compensation).
     fn gravity_torques(&self, q: &Joints) -> Joints;
+    /// Potential energy of the moving links in gravity \[J\] (zero reference: the world origin).
+    /// With the kinetic energy `qd^T M qd / 2` it gives the energy a plant without friction
+    /// conserves; `gravity_torques` is its gradient.
+    fn potential_energy_j(&self, q: &Joints) -> f64;
 }

@@ -3,7 +3,10 @@
 //! - [`Manipulator`]: the trait the control law and the plant are written against, with the
 //!   number of joints `N` as a const generic (task space has `N` axes too, as in the paper).
 //! - [`TwoLinkPlanar`] ([`planar2`]): the paper's planar two-link arm in the y-z plane.
-//! - [`arm::Arm`]: arms with a run-time number of joints (URDF), in fixed-capacity types.
+//! - [`arm::Arm`]: arms with a run-time number of joints (URDF), in fixed-capacity types;
+//!   [`TwoLinkPlanar`] implements it too (as the 3-D arm it is, in the world's y-z plane).
+//! - [`urdf_arm`]: [`UrdfArm`], a serial arm loaded from a URDF file ([`UrdfArmConfig`]),
+//!   its kinematics and dynamics computed by `chain` (world-frame CRBA and RNEA, one pass).
 //! - [`surface::SurfaceConfig`]: the surface profile `z_s(y)` (Eq. 17): the plant's truth,
 //!   and the controller's geometry feedforward when the surface is roughly known.
 //!
@@ -13,10 +16,16 @@
 #![warn(missing_docs)]
 
 pub mod arm;
+mod chain;
 pub mod planar2;
 pub mod surface;
+pub mod urdf_arm;
 
+pub use arm::{
+    Arm, ArmTerms, Jacobian, JointLimits, JointMatrix, Joints, MAX_JOINTS, ToolPose, Vec6,
+};
 pub use planar2::{Elbow, IkError, ParamsError, TwoLinkParams, TwoLinkPlanar};
+pub use urdf_arm::{UrdfArm, UrdfArmConfig, UrdfError};
 
 use nalgebra::{SMatrix, SVector};
 

@@ -15,8 +15,12 @@
 //! the unit tests check them against Lagrange's equations built independently from the
 //! centroid velocities.
 
+use std::sync::LazyLock;
+
+use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::arm::{Arm, ArmTerms, JointLimits, Joints, MAX_JOINTS, ToolPose};
 use crate::{JointVec, Manipulator, Mat, TaskVec};
 
 /// Physical parameters of the two links, as read from the `[..arm]` table of a scenario.
@@ -402,6 +406,89 @@ impl Manipulator<2> for TwoLinkPlanar {
         // Potential of the centroid heights; gy1, gy2 are exactly the g * (mass * lever) sums.
         let potential_j = gy1 * q_rad[0].sin() + gy2 * (q_rad[0] + q_rad[1]).sin();
         kinetic_j + potential_j
+    }
+}
+
+/// Joint names of the planar arm as an [`Arm`], those of `models/paper_two_link/two_link.urdf`.
+static PLANAR_JOINT_NAMES: LazyLock<[String; 2]> =
+    LazyLock::new(|| ["joint1".to_string(), "joint2".to_string()]);
+
+/// Rotation about world `x` by `angle_rad` (the planar arm's joints turn +y towards +z).
+fn rot_x(angle_rad: f64) -> Matrix3<f64> {
+    let (s, c) = angle_rad.sin_cos();
+    Matrix3::new(1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c)
+}
+
+fn planar(q: &Joints) -> JointVec<2> {
+    JointVec::<2>::new(q[0], q[1])
+}
+
+/// The planar arm as the 3-D arm it is: it moves in the world y-z plane, both joint axes along
+/// +x, the tool frame at the tip turned about x by `q1 + q2`. Task rows y and z of the 6-D
+/// Jacobian are the planar 2x2 Jacobian, the angular x row is `[1, 1]`; every number comes
+/// from the closed forms of [`Manipulator`], so both views agree exactly.
+impl Arm for TwoLinkPlanar {
+    fn dof(&self) -> usize {
+        2
+    }
+
+    fn joint_names(&self) -> &[String] {
+        &PLANAR_JOINT_NAMES[..]
+    }
+
+    fn limits(&self) -> JointLimits {
+        let mut limits = JointLimits::unlimited();
+        for i in 2..MAX_JOINTS {
+            limits.lower[i] = 0.0;
+            limits.upper[i] = 0.0;
+            limits.velocity[i] = 0.0;
+            limits.effort[i] = 0.0;
+        }
+        limits
+    }
+
+    fn terms(&self, q: &Joints, qd: &Joints) -> ArmTerms {
+        let (q2, qd2) = (planar(q), planar(qd));
+        let j = self.jacobian(&q2);
+        let jdqd = self.jacobian_dot_qd(&q2, &qd2);
+        let m = self.mass_matrix(&q2);
+        let bias = self.bias_forces(&q2, &qd2);
+        let gravity = Manipulator::gravity_torques(self, &q2);
+        let mut out = ArmTerms::zeroed();
+        out.tool = Arm::tool_pose(self, q);
+        for c in 0..2 {
+            out.jacobian[(1, c)] = j[(0, c)];
+            out.jacobian[(2, c)] = j[(1, c)];
+            out.jacobian[(3, c)] = 1.0;
+            out.bias[c] = bias[c];
+            out.gravity[c] = gravity[c];
+            for r in 0..2 {
+                out.mass[(r, c)] = m[(r, c)];
+            }
+        }
+        out.jdot_qd[1] = jdqd[0];
+        out.jdot_qd[2] = jdqd[1];
+        out
+    }
+
+    fn tool_pose(&self, q: &Joints) -> ToolPose {
+        let x = self.forward_kinematics(&planar(q));
+        ToolPose {
+            position_m: Vector3::new(0.0, x[0], x[1]),
+            rotation: rot_x(q[0] + q[1]),
+        }
+    }
+
+    fn gravity_torques(&self, q: &Joints) -> Joints {
+        let g = Manipulator::gravity_torques(self, &planar(q));
+        let mut out = Joints::zeros();
+        out[0] = g[0];
+        out[1] = g[1];
+        out
+    }
+
+    fn potential_energy_j(&self, q: &Joints) -> f64 {
+        self.energy(&planar(q), &JointVec::<2>::zeros())
     }
 }
 
