@@ -20,7 +20,9 @@ use std::sync::LazyLock;
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::arm::{Arm, ArmTerms, JointLimits, Joints, MAX_JOINTS, ToolPose};
+// `Arm` is not imported: its `gravity_torques` would clash with `Manipulator`'s in this
+// module's tests, which call the planar one.
+use crate::arm::{ArmTerms, JointLimits, Joints, MAX_JOINTS, ToolPose};
 use crate::{JointVec, Manipulator, Mat, TaskVec};
 
 /// Physical parameters of the two links, as read from the `[..arm]` table of a scenario.
@@ -409,7 +411,7 @@ impl Manipulator<2> for TwoLinkPlanar {
     }
 }
 
-/// Joint names of the planar arm as an [`Arm`], those of `models/paper_two_link/two_link.urdf`.
+/// Joint names of the planar arm as an [`crate::arm::Arm`], those of `models/paper_two_link/two_link.urdf`.
 static PLANAR_JOINT_NAMES: LazyLock<[String; 2]> =
     LazyLock::new(|| ["joint1".to_string(), "joint2".to_string()]);
 
@@ -427,7 +429,7 @@ fn planar(q: &Joints) -> JointVec<2> {
 /// +x, the tool frame at the tip turned about x by `q1 + q2`. Task rows y and z of the 6-D
 /// Jacobian are the planar 2x2 Jacobian, the angular x row is `[1, 1]`; every number comes
 /// from the closed forms of [`Manipulator`], so both views agree exactly.
-impl Arm for TwoLinkPlanar {
+impl crate::arm::Arm for TwoLinkPlanar {
     fn dof(&self) -> usize {
         2
     }
@@ -455,7 +457,7 @@ impl Arm for TwoLinkPlanar {
         let bias = self.bias_forces(&q2, &qd2);
         let gravity = Manipulator::gravity_torques(self, &q2);
         let mut out = ArmTerms::zeroed();
-        out.tool = Arm::tool_pose(self, q);
+        out.tool = crate::arm::Arm::tool_pose(self, q);
         for c in 0..2 {
             out.jacobian[(1, c)] = j[(0, c)];
             out.jacobian[(2, c)] = j[(1, c)];
