@@ -30,7 +30,9 @@ fn arm_terms(c: &mut Criterion) {
     let mut group = c.benchmark_group("arm_terms");
     for (name, arm) in [("panda", &panda), ("ur5", &ur5)] {
         let (q, qd) = state(arm.dof());
-        group.bench_function(name, |b| b.iter(|| arm.terms(black_box(&q), black_box(&qd))));
+        group.bench_function(name, |b| {
+            b.iter(|| arm.terms(black_box(&q), black_box(&qd)))
+        });
     }
     let (q, qd) = state(7);
     let rhs = Joints::from_fn(|i, _| if i < 7 { 1.0 + i as f64 } else { 0.0 });

@@ -131,3 +131,28 @@ pub trait Arm: core::fmt::Debug + Send + Sync {
     /// conserves; `gravity_torques` is its gradient.
     fn potential_energy_j(&self, q: &Joints) -> f64;
 }
+
+/// A boxed arm is an arm (so a plant or law can pick its arm at run time: `Box<dyn Arm>`).
+impl<A: Arm + ?Sized> Arm for Box<A> {
+    fn dof(&self) -> usize {
+        (**self).dof()
+    }
+    fn joint_names(&self) -> &[String] {
+        (**self).joint_names()
+    }
+    fn limits(&self) -> JointLimits {
+        (**self).limits()
+    }
+    fn terms(&self, q: &Joints, qd: &Joints) -> ArmTerms {
+        (**self).terms(q, qd)
+    }
+    fn tool_pose(&self, q: &Joints) -> ToolPose {
+        (**self).tool_pose(q)
+    }
+    fn gravity_torques(&self, q: &Joints) -> Joints {
+        (**self).gravity_torques(q)
+    }
+    fn potential_energy_j(&self, q: &Joints) -> f64 {
+        (**self).potential_energy_j(q)
+    }
+}

@@ -15,7 +15,7 @@
 
 use nalgebra::{Matrix3, Vector3};
 
-use crate::arm::{ArmTerms, Jacobian, JointMatrix, Joints, MAX_JOINTS, ToolPose, Vec6};
+use crate::arm::{ArmTerms, JointMatrix, Joints, MAX_JOINTS, ToolPose, Vec6};
 
 /// How a joint moves its body.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -315,11 +315,5 @@ impl Chain {
     /// The mass matrix alone (for checks at load time).
     pub fn mass_matrix(&self, q: &Joints) -> JointMatrix {
         self.terms(q, &Joints::zeros()).mass
-    }
-
-    /// The Jacobian alone (for checks).
-    #[allow(dead_code)]
-    pub fn jacobian(&self, q: &Joints) -> Jacobian {
-        self.terms(q, &Joints::zeros()).jacobian
     }
 }

@@ -6,6 +6,8 @@
 //! - [`sensor`]: [`SensorConfig`] and [`ForceSensor`] (bias plus reproducible Gaussian noise).
 //! - [`config`]: [`SimConfig`] (the `[plant]` table), [`StartConfig`], validation.
 //! - [`sim`]: [`Sim`], the plant state and its RK4 `step`.
+//! - [`arm_sim`]: [`ArmSim`], any [`tdyn_model::Arm`] (a URDF arm) against a stiff plane
+//!   ([`PlaneConfig`], optionally with the surface profile), 6-axis wrench in world axes.
 //!
 //! Sign convention (SPEC section 1): `f` is the force the tool exerts ON the environment, in
 //! task axes `[f_y, f_z]`; the environment pushes back with `-f`, so the arm obeys
@@ -14,11 +16,15 @@
 //! Nothing here allocates after construction, reads a clock or fails at run time: a state
 //! that turns non-finite is refused and reported by [`Sim::diverged`].
 
+#[cfg(test)]
+mod alloc_count;
+pub mod arm_sim;
 pub mod config;
 pub mod environment;
 pub mod sensor;
 pub mod sim;
 
+pub use arm_sim::{ArmRates, ArmSim, ArmSimConfig, Plane, PlaneConfig, ProfileConfig};
 pub use config::{MAX_OMEGA_STEP, SimConfig, StartConfig};
 pub use environment::EnvironmentConfig;
 pub use sensor::{ForceSensor, SensorConfig};
