@@ -759,6 +759,48 @@ mod tests {
         assert!(sim.qd().norm() < 1e-3, "qd {}", sim.qd());
     }
 
+    /// Sustained contact on a flat, undamped table under a constant torque conserves
+    /// `T + V + K delta^2 / 2 - tau . q` (the contact force is the gradient of the spring
+    /// energy through J^T: a sign or frame error in the contact wrench would break this).
+    /// UR5 pressing with ~100 N, started off its equilibrium depth so it oscillates at the
+    /// contact frequency without leaving the table.
+    #[test]
+    fn sustained_contact_conserves_energy() {
+        let arm = ur5(0.0);
+        let q_eq = joints(&UR5_START);
+        let plane = table_above(&arm, &q_eq, 1e-4, 1e6, 0.0);
+        let mut sim = ArmSim::new(arm, &config(&UR5_START, Some(plane), 20)).unwrap();
+        let t = sim.arm().terms(&q_eq, &Joints::zeros());
+        let w_d = Vec6::new(0.0, 0.0, -100.0, 0.0, 0.0, 0.0);
+        let tau = t.gravity + t.jacobian.transpose() * w_d;
+        let j6: SMatrix<f64, 6, 6> = t.jacobian.fixed_columns::<6>(0).into();
+        let up = j6
+            .lu()
+            .solve(&SVector::<f64, 6>::new(0.0, 0.0, 5e-5, 0.0, 0.0, 0.0))
+            .unwrap();
+        let mut q0 = q_eq;
+        q0.rows_mut(0, 6).copy_from(&(q_eq.rows(0, 6) + up));
+        sim.reset_to(&q0, &Joints::zeros());
+        let total = |s: &ArmSim<UrdfArm>| s.energy_j() + s.spring_energy_j() - tau.dot(&s.q());
+        let e0 = total(&sim);
+        let (mut max_drift, mut min_f, mut max_f) = (0.0_f64, 0.0_f64, f64::NEG_INFINITY);
+        for _ in 0..500 {
+            sim.step(&tau);
+            max_drift = max_drift.max((total(&sim) - e0).abs());
+            let f_z = sim.wrench()[2];
+            (min_f, max_f) = (min_f.min(f_z), max_f.max(f_z));
+        }
+        assert!(
+            max_f < -10.0,
+            "the tool must stay on the table, max f_z = {max_f}"
+        );
+        assert!(min_f < -140.0, "the tool must oscillate, min f_z = {min_f}");
+        let scale = tau.dot(&sim.q()).abs().max(1.0);
+        let rel = max_drift / scale;
+        eprintln!("ur5 sustained contact: max |dE| = {max_drift:.3e} J ({rel:.2e} of |tau . q|)");
+        assert!(rel < 1e-10, "relative drift {rel:e}");
+    }
+
     #[test]
     fn contact_force_never_pulls() {
         let arm = ur5(0.0);
