@@ -55,19 +55,20 @@ struct Worst {
 }
 
 impl Worst {
-    fn check(&mut self, arm: &str, what: &'static str, sample: usize, ours: &[f64], pin: &[f64]) {
+    fn check(&mut self, what: &'static str, ours: &[f64], pin: &[f64]) {
         assert_eq!(ours.len(), pin.len());
         let scale = pin.iter().fold(0.0_f64, |m, x| m.max(x.abs()));
         let diff = ours
             .iter()
             .zip(pin)
             .fold(0.0_f64, |m, (a, b)| m.max((a - b).abs()));
-        let rel = if scale > 0.0 { diff / scale } else { diff };
-        let limit = if scale > 0.0 { REL_TOL } else { 1e-12 };
-        assert!(
-            rel <= limit,
-            "{arm} sample {sample}: {what} differs from Pinocchio by {rel:e} (relative)\n  ours {ours:?}\n  pin  {pin:?}"
-        );
+        // Relative to the quantity's size; a quantity that is zero is held to 1e-12 absolute,
+        // expressed on the same scale.
+        let rel = if scale > 0.0 {
+            diff / scale
+        } else {
+            diff * REL_TOL / 1e-12
+        };
         match self.entries.iter_mut().find(|(w, _)| *w == what) {
             Some((_, worst)) => *worst = worst.max(rel),
             None => self.entries.push((what, rel)),
@@ -75,17 +76,26 @@ impl Worst {
     }
 }
 
-fn check_arm(name: &str) {
+impl Worst {
+    fn max(&self) -> f64 {
+        self.entries.iter().fold(0.0, |m, (_, r)| m.max(*r))
+    }
+}
+
+/// Worst relative difference from Pinocchio over all samples and quantities, with the config
+/// changed by `tweak` first.
+fn compare(name: &str, tweak: impl Fn(&mut UrdfArmConfig)) -> Worst {
     let path = repo().join(format!("model/tests/golden/{name}.json"));
     let golden: Golden = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
     let mut cfg = UrdfArmConfig::new(&golden.urdf, &golden.base_link, &golden.tool_link);
     cfg.gravity_mps2 = golden.gravity_mps2;
+    tweak(&mut cfg);
     let arm = UrdfArm::load(&cfg, &repo()).unwrap();
     let n = arm.dof();
     assert_eq!(arm.joint_names(), golden.joint_names.as_slice());
     assert_eq!(golden.samples.len(), 50);
     let mut worst = Worst::default();
-    for (k, s) in golden.samples.iter().enumerate() {
+    for s in &golden.samples {
         let (q, qd) = (joints(&s.q), joints(&s.qd));
         let t = arm.terms(&q, &qd);
         let mass: Vec<f64> = (0..n)
@@ -93,13 +103,11 @@ fn check_arm(name: &str) {
             .map(|(r, c)| t.mass[(r, c)])
             .collect();
         let pin_mass: Vec<f64> = s.mass.iter().flatten().copied().collect();
-        worst.check(name, "M", k, &mass, &pin_mass);
-        worst.check(name, "nle", k, &t.bias.as_slice()[..n], &s.nle);
-        worst.check(name, "g", k, &t.gravity.as_slice()[..n], &s.gravity);
+        worst.check("M", &mass, &pin_mass);
+        worst.check("nle", &t.bias.as_slice()[..n], &s.nle);
+        worst.check("g", &t.gravity.as_slice()[..n], &s.gravity);
         worst.check(
-            name,
             "g (gravity_torques)",
-            k,
             &arm.gravity_torques(&q).as_slice()[..n],
             &s.gravity,
         );
@@ -108,12 +116,10 @@ fn check_arm(name: &str) {
             .map(|(r, c)| t.jacobian[(r, c)])
             .collect();
         let pin_jac: Vec<f64> = s.jacobian.iter().flatten().copied().collect();
-        worst.check(name, "J", k, &jac, &pin_jac);
-        worst.check(name, "Jdot qd", k, t.jdot_qd.as_slice(), &s.jdot_qd);
+        worst.check("J", &jac, &pin_jac);
+        worst.check("Jdot qd", t.jdot_qd.as_slice(), &s.jdot_qd);
         worst.check(
-            name,
             "tool position",
-            k,
             t.tool.position_m.as_slice(),
             &s.tool_position,
         );
@@ -122,7 +128,7 @@ fn check_arm(name: &str) {
             .map(|(r, c)| t.tool.rotation[(r, c)])
             .collect();
         let pin_rot: Vec<f64> = s.tool_rotation.iter().flatten().copied().collect();
-        worst.check(name, "tool rotation", k, &rot, &pin_rot);
+        worst.check("tool rotation", &rot, &pin_rot);
         assert_eq!(arm.tool_pose(&q), t.tool);
         // Padding beyond dof: identity mass, zero vectors and columns.
         for i in n..tdyn_model::MAX_JOINTS {
@@ -131,12 +137,22 @@ fn check_arm(name: &str) {
             assert!((0..6).all(|r| t.jacobian[(r, i)] == 0.0));
         }
     }
+    worst
+}
+
+fn check_arm(name: &str) {
+    let worst = compare(name, |_| {});
     let summary: Vec<String> = worst
         .entries
         .iter()
         .map(|(w, r)| format!("{w} {r:.1e}"))
         .collect();
     eprintln!("{name}: worst relative difference: {}", summary.join(", "));
+    assert!(
+        worst.max() <= REL_TOL,
+        "{name} differs from Pinocchio: {}",
+        summary.join(", ")
+    );
 }
 
 #[test]
@@ -157,4 +173,16 @@ fn paper_two_link_matches_pinocchio() {
 #[test]
 fn mixed_chain_matches_pinocchio() {
     check_arm("mixed_chain");
+}
+
+/// The comparison is sharp enough to see a model error far smaller than any real one: one
+/// body's mass 1 ppm off, or gravity 1 ppm off.
+#[test]
+fn comparison_detects_a_one_ppm_model_change() {
+    let heavier = compare("panda", |cfg| {
+        cfg.mass_scale = vec![1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0 + 1e-6];
+    });
+    assert!(heavier.max() > 100.0 * REL_TOL, "{}", heavier.max());
+    let stronger = compare("ur5", |cfg| cfg.gravity_mps2[2] *= 1.0 + 1e-6);
+    assert!(stronger.max() > 100.0 * REL_TOL, "{}", stronger.max());
 }

@@ -22,7 +22,7 @@
 use nalgebra::{Cholesky, Vector3};
 use serde::{Deserialize, Serialize};
 
-use tdyn_model::{Arm, ArmTerms, Joints, ToolPose, Vec6};
+use tdyn_model::{Arm, ArmTerms, Joints, MAX_JOINTS, ToolPose, Vec6};
 
 use super::{ConfigError, MAX_OMEGA_STEP, SurfaceConfig, require_finite, require_non_negative};
 
@@ -425,7 +425,7 @@ impl<A: Arm> ArmSim<A> {
     }
 
     /// Accelerations and contact wrench at state `(q, qd)` under torque `tau` (entries `>= dof`
-    /// must be zero): `M qdd = tau - bias + Jv^T n lambda`. A mass matrix that is not positive
+    /// are ignored): `M qdd = tau - bias + Jv^T n lambda`. A mass matrix that is not positive
     /// definite (impossible for a validated arm) gives NaN accelerations, which
     /// [`ArmSim::step`] refuses, rather than a panic.
     pub fn dynamics(&self, q: &Joints, qd: &Joints, tau: &Joints) -> ArmRates {
@@ -434,6 +434,8 @@ impl<A: Arm> ArmSim<A> {
         let wrench = self.contact_wrench(&terms, qd);
         // -J^T w: the plane's push on the tool, mapped to the joints.
         rhs -= terms.jacobian.transpose() * wrench;
+        // Beyond dof the padded M is the identity: keep those accelerations zero.
+        rhs.rows_mut(self.dof, MAX_JOINTS - self.dof).fill(0.0);
         let qdd = match Cholesky::new(terms.mass) {
             Some(chol) => chol.solve(&rhs),
             None => Joints::repeat(f64::NAN),
