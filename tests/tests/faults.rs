@@ -104,7 +104,13 @@ fn max_abs_step(a: &[f64], b: &[f64]) -> f64 {
 #[test]
 fn plant_killed_controller_goes_safe_within_stale_window_and_resumes_with_new_plant() {
     let sb = Sandbox::new("plant_kill");
-    let text = edit(&scenario_checked(), "duration_s = 6.0", "duration_s = 4.0");
+    // 4 s of task: the lift-off moves to 3.5-3.9 s (no segment may end after the task).
+    let text = edit(&scenario_checked(), "duration_s = 6.0", "duration_s = 4.0")
+        .replace("start_s = 4.5\nend_s = 5.0", "start_s = 3.5\nend_s = 3.9");
+    assert!(
+        text.contains("start_s = 3.5\nend_s = 3.9\nto_n"),
+        "scenario edit applied"
+    );
     let scenario = sb.write("s.toml", &text);
     let record = sb.dir.join("record.bin");
     let bus = test_bus(&sb, "test-peer");
@@ -494,19 +500,13 @@ fn controller_killed_plant_holds_then_brakes_and_new_controller_takes_over_smoot
         "only {braked_pairs} braked samples seen"
     );
 
-    // Takeover: the new controller starts from the applied torque (seeded from the state it
-    // found) and moves at most the rate limit per cycle.
+    // Takeover: the new controller starts from the applied torque (seeded from the state its
+    // first cycle answered) and moves at most the rate limit per cycle.
     let rec = RunRecord::read(&record2).expect("record of the new controller");
-    let log2 = ctrl2.log();
-    let found: u64 = log2
-        .split("plant found (seq ")
-        .nth(1)
-        .and_then(|r| r.split(|c: char| !c.is_ascii_digit()).next())
-        .and_then(|n| n.parse().ok())
-        .unwrap_or_else(|| panic!("no 'plant found (seq N' in the log:\n{log2}"));
+    let first_seq = rec.rows[0].state_seq;
     let seed = by_seq
-        .get(&found)
-        .unwrap_or_else(|| panic!("the test peer missed joint_state {found}"))
+        .get(&first_seq)
+        .unwrap_or_else(|| panic!("the test peer missed joint_state {first_seq}"))
         .tau_applied_nm;
     let seed = [seed[0], seed[1]];
     let first_step = max_abs_step(&rec.rows[0].tau_nm, &seed);
@@ -904,7 +904,9 @@ fn controller_ctrl_c_publishes_a_stopped_torque_and_exits_0() {
     assert!(rec.rows.len() >= 300 && rec.rows.len() < 6000);
     assert_eq!(last.seq, rec.rows.len() as u64, "sent after the last cycle");
     wait_until("the plant noticing the stop", SAFETY, || {
-        plant.log().contains("the controller stopped: safe torque")
+        plant
+            .log()
+            .contains("the controller stopped and released the arm: safe torque")
     });
     plant.signal(libc::SIGINT);
     wait_exit_ok(&mut plant);

@@ -12,6 +12,9 @@
 use super::safety::{InputLimits, SafeReason, check_force, check_state};
 use super::types::{AxisArray, StateSample, WrenchSample};
 
+/// Sequence numbers a plant may skip beyond what the time since its last state explains.
+pub const SEQ_GAP_MARGIN: u64 = 16;
+
 /// What releases the controller's cycles, as far as task time is concerned.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Clocking {
@@ -279,13 +282,14 @@ impl InputTracker {
             return Judged::Refused(SafeReason::SeqBackwards);
         }
         let gap = s.seq - self.last_state_seq;
-        // A lockstep plant advances one seq per answered state; a real-time one at most one
-        // per period of the time since the last state (doubled, plus a margin, for jitter).
+        // A lockstep plant advances one seq per answered state (a bad sample in between may
+        // leave a hole: a small margin); a real-time one at most one per period of the time
+        // since the last state (doubled, plus the margin, for jitter).
         let plausible = if self.cfg.lockstep {
-            gap == 1
+            gap <= SEQ_GAP_MARGIN
         } else {
             let elapsed = now_ns.saturating_sub(self.last_state_ns) / self.cfg.period_ns.max(1);
-            gap <= elapsed.saturating_mul(2).saturating_add(16)
+            gap <= elapsed.saturating_mul(2).saturating_add(SEQ_GAP_MARGIN)
         };
         // Task time must stay representable whatever the plant's seq does.
         let room = u64::MAX - self.task_offset - (self.last_state_seq - self.seq_base);
@@ -483,6 +487,11 @@ mod tests {
         d.release(Some(state(0)), 0);
         assert_eq!(
             d.release(Some(state(3)), 0).fault,
+            None,
+            "a small hole is fine"
+        );
+        assert_eq!(
+            d.release(Some(state(1000)), 0).fault,
             Some(SafeReason::SeqJump)
         );
     }

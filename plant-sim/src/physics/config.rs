@@ -138,7 +138,7 @@ impl SimConfig {
         Err(ConfigError::new(
             "substeps",
             format!(
-                "= {} gives an RK4 step of {step_s:.3e} s, too long for the contact: \
+                "{} per period give an RK4 step of {step_s:.3e} s, too long for the contact: \
                  environment.stiffness_n_per_m = {k} and damping_ns_per_m = {c} on the \
                  smallest effective tip mass, {mass_kg:.3} kg, put the fastest contact mode at \
                  {omega_rad_s:.0} rad/s, so omega*h = {omega_step:.3} > {MAX_OMEGA_STEP}; set substeps >= {needed} (or \
