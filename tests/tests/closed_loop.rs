@@ -2,7 +2,7 @@
 
 use std::time::Duration;
 
-use tdyn_tests::{Csv, Sandbox, paper_scenario, run_with_timeout};
+use tdyn_tests::{Csv, Sandbox, edit, paper_scenario, run_with_timeout};
 
 fn summary(dir: &std::path::Path) -> serde_json::Value {
     let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary.json");
@@ -126,24 +126,24 @@ fn lockstep_run_twice_gives_byte_identical_csv() {
 #[test]
 fn realtime_short_scenario_tracks_force_and_runs_every_cycle() {
     let sb = Sandbox::new("realtime_short");
-    let text = paper_scenario()
-        .replace("duration_s = 6.0", "duration_s = 3.0")
-        .replacen(
+    // Every edit must apply: a silent no-op would test the unshortened task.
+    let mut text = edit(&paper_scenario(), "duration_s = 6.0", "duration_s = 3.0");
+    for (old, new) in [
+        (
             "start_s = 1.0\nend_s = 4.0\nto_m = 2.95",
             "start_s = 0.6\nend_s = 2.0\nto_m = 2.95",
-            1,
-        )
-        .replacen(
+        ),
+        (
             "start_s = 4.5\nend_s = 5.0\nto_m = 0.05",
             "start_s = 2.3\nend_s = 2.6\nto_m = 0.05",
-            1,
-        )
-        .replacen(
+        ),
+        (
             "start_s = 4.5\nend_s = 5.0\nto_n = 0.0",
             "start_s = 2.3\nend_s = 2.6\nto_n = 0.0",
-            1,
-        );
-    assert!(text.contains("end_s = 2.6\nto_n"), "scenario edit applied");
+        ),
+    ] {
+        text = edit(&text, old, new);
+    }
     let path = sb.write("short.toml", &text);
     let out = tdyn_run(
         &sb,

@@ -222,10 +222,11 @@ fn plant_killed_controller_goes_safe_within_stale_window_and_resumes_with_new_pl
         k_run - r_new,
         rec.summary.safe_cycles
     );
+    // The new plant's first state is the first good cycle: run again on the 50th.
     assert!(
-        k_run - r_new >= 50,
-        "resumed after {} cycles < recover_cycles",
-        k_run - r_new
+        k_run - r_new + 1 >= 50,
+        "resumed after {} good cycles < recover_cycles",
+        k_run - r_new + 1
     );
     assert!(rows[k_run].state_seq < old_last, "resumed on the new plant");
     assert_eq!(

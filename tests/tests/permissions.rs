@@ -230,22 +230,23 @@ fn other_users_controller_is_refused_and_the_plant_accepts_no_torque() {
     assert!(plant.wait(SAFETY).success(), "plant:\n{}", plant.log());
     let s = read_plant_summary(&summary);
     eprintln!(
-        "other user's controller: same root -> {st}: {}; own root -> {st2}; plant: {} cycles, {} safe, {} rejected",
+        "other user's controller: same root -> {st}: {}; own root -> {st2}; plant: {} cycles, {} braked, {} rejected",
         log_same_root.trim(),
         s.cycles,
-        s.safe_cycles,
+        s.braked_cycles,
         s.rejected_torques
     );
     assert!(s.cycles > 0);
     assert_eq!(
         (
+            s.braked_cycles,
             s.safe_cycles,
             s.max_consecutive_missed,
             s.rejected_torques,
-            s.safe_entries
+            s.foreign_torques
         ),
-        (s.cycles, 0, 0, 0),
-        "the plant never got a torque (so missed none: no controller ever connected) and kept its safe torque"
+        (s.cycles, 0, 0, 0, 0),
+        "the plant never got a torque (so missed none: no controller ever connected) and stayed on its brakes"
     );
     assert_eq!(
         st2.code(),

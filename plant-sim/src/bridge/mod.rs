@@ -116,6 +116,10 @@ pub enum RunnerError {
     Bus(#[from] BusError),
 }
 
+/// Most periods the simulator catches up after its clock woke late (beyond, simulated time
+/// falls behind real time; the skipped releases are counted as deadline misses either way).
+pub const MAX_CATCH_UP_PERIODS: u64 = 50;
+
 /// Serves `backend` until stopped (or `max_cycles`).
 pub fn run<B: Backend>(backend: &mut B, opts: &RunnerOptions) -> Result<PlantSummary, RunnerError> {
     let mut lp = BridgeLoop::start(backend, opts)?;
@@ -218,7 +222,7 @@ impl<'a> BridgeLoop<'a> {
         })
     }
 
-    /// Cycles run so far.
+    /// Periods served so far (the next state's seq).
     pub fn cycles(&self) -> u64 {
         self.cycle
     }
@@ -253,9 +257,14 @@ impl<'a> BridgeLoop<'a> {
         if let Some(e2e) = waited.end_to_end_ns {
             self.e2e.record(e2e);
         }
+        // A real arm's physics never pauses: when the plant's clock woke whole periods late,
+        // the robot lived through them with the torque it held, and the simulator catches up
+        // (bounded), so simulated time, stamps and seq keep real time under load.
+        let mut periods = 1;
         if let Some(r) = waited.release {
             self.wake.record(r.latency_ns());
             self.deadline_misses += r.skipped;
+            periods += r.skipped.min(MAX_CATCH_UP_PERIODS);
         }
         if waited.stopped {
             // Stopped while waiting: do not advance on a torque nobody sent.
@@ -265,16 +274,20 @@ impl<'a> BridgeLoop<'a> {
             .keeper
             .decide(waited.newest.as_ref(), &reading.qd_rad_s);
         events::push_keeper(self.logger.ring(), &ev, k);
-        match apply {
-            Apply::Brake => backend.hold(),
-            Apply::Torque(tau) => backend.apply(&tau),
+        self.keeper.extend(periods - 1);
+        for _ in 0..periods {
+            match apply {
+                Apply::Brake => backend.hold(),
+                Apply::Torque(tau) => backend.apply(&tau),
+            }
         }
         if self.ports.bus_errors() > 0 && !self.bus_errors_logged {
             events::push_bus_error(self.logger.ring(), k);
             self.bus_errors_logged = true;
         }
-        self.cycle += 1;
-        if self.cycle.is_multiple_of(self.opts.status_every_cycles) {
+        let before = self.cycle;
+        self.cycle += periods;
+        if self.cycle / self.opts.status_every_cycles != before / self.opts.status_every_cycles {
             let status = self.status();
             self.ports.publish_status(&status);
             self.status_seq += 1;
