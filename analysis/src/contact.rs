@@ -58,6 +58,19 @@ pub enum AnalysisError {
     /// Bad arguments to a sampled response.
     #[error("{0}")]
     BadArgument(&'static str),
+    /// A parameter of the sampled model outside the range the model accepts.
+    #[error("{name} = {value:?} is out of range: give {expected}")]
+    OutOfRange {
+        /// Which parameter.
+        name: &'static str,
+        /// Its value.
+        value: f64,
+        /// What is accepted.
+        expected: &'static str,
+    },
+    /// A search was stopped from outside (ctrl-c).
+    #[error("stopped before the stiffness search finished (ctrl-c)")]
+    Cancelled,
 }
 
 /// One task axis of the controller: `G = s^2 + kv s + kp` and `H = num/den`.
@@ -439,8 +452,15 @@ impl ContactLoop {
         Ok(m)
     }
 
-    /// Poles (z-plane) of the closed loop as the tool runs it, sampled at `period_s` with
-    /// `H` discretized by `method`.
+    /// Poles (z-plane) of the sampled loop in the **rigid-arm model**, sampled at `period_s`
+    /// with `H` discretized by `method`.
+    ///
+    /// This is the limit `m_eff -> infinity` of the model of the loop that runs
+    /// ([`ContactLoop::sampled_poles`] in [`crate::sampled`]): right when the contact is soft
+    /// against the arm (`K_E T^2 / m_eff` small), wrong by a factor of 4 and more at the
+    /// paper's values (it puts the paper's bound at 4.9e6 N/m; the loop that runs holds to
+    /// 6.7e7). Kept because it needs no arm (no `m_eff`), as a cross-check of the new model
+    /// in that limit (see the tests), and for callers not yet moved to the new model.
     ///
     /// Model, per task axis: the arm with its computed-torque inner loop is a double integrator
     /// `xdd = u`. At the start of cycle `k` the controller samples `x(k)`, `xd(k)` and `f(k)`,
@@ -499,8 +519,8 @@ impl ContactLoop {
         })
     }
 
-    /// Largest stable stiffness of the sampled loop (same model as
-    /// [`ContactLoop::discrete_poles`]).
+    /// Largest stable stiffness of the sampled loop in the rigid-arm model (same model as
+    /// [`ContactLoop::discrete_poles`]; the loop that runs: [`ContactLoop::max_stable_ke_sampled`]).
     pub fn max_stable_ke_discrete(
         &self,
         period_s: f64,

@@ -10,6 +10,11 @@
 //! - [`contact`]: one axis in contact, [`ContactLoop`]: `G D + E N` (Eq. 10), the sensitivity
 //!   functions (Eq. 9), tracking mode (Theorem 3.1, Fact 3.1), continuous and sampled
 //!   stability, the stiffest stable environment, the contact step response.
+//! - [`sampled`]: the sampled-data loop as it runs, [`SampledLoop`]: the arm's contact mode
+//!   (effective mass `m_eff` against `K_E`) sampled exactly between samples, the held
+//!   `J^T f_s`, the discrete `H`, torque and sensor delays, a force low-pass; its poles,
+//!   verdict and stiffest stable environment. This is the stability verdict to trust; the
+//!   rigid-arm model in [`contact`] is its limit `m_eff -> infinity`.
 //! - [`design`](mod@design): pole placement (Eq. 16): solve `G D + E N = c Q` for `H`.
 //! - [`report`]: [`analyze_axis`] and the [`AxisReport`] behind `tdyn analyze --json`.
 //!
@@ -24,6 +29,7 @@ pub mod design;
 pub mod filter;
 pub mod poly;
 pub mod report;
+pub mod sampled;
 pub mod tf;
 
 pub use contact::{
@@ -37,4 +43,5 @@ pub use report::{
     AxisReport, Report, SensitivityReport, SensitivitySummary, analyze_axis,
     analyze_axis_with_delay,
 };
+pub use sampled::{ForceFilter, MAX_DELAY_CYCLES, SampledBound, SampledLoop, SampledVerdict};
 pub use tf::{PeakGain, TfError, TransferFunction, bode};

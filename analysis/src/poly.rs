@@ -449,7 +449,7 @@ pub(crate) fn eigenvalues(mut m: DMatrix<f64>) -> Option<Vec<C64>> {
     if n == 1 {
         return Some(vec![C64::new(m[(0, 0)], 0.0)]);
     }
-    nalgebra::linalg::balancing::balance_parlett_reinsch(&mut m);
+    let _ = balance(&mut m);
     let schur = nalgebra::linalg::Schur::try_new(m, f64::EPSILON, 1000 * n)?;
     let (_, t) = schur.unpack();
     // Read the eigenvalues off the quasi-triangular factor ourselves: nalgebra's
@@ -484,6 +484,72 @@ pub(crate) fn eigenvalues(mut m: DMatrix<f64>) -> Option<Vec<C64>> {
     } else {
         None
     }
+}
+
+/// Parlett-Reinsch balancing in place (a diagonal similarity by powers of 2, so the
+/// eigenvalues are unchanged and no rounding is introduced): scales row and column `i` until
+/// their norms are within a factor of 2 of each other.
+///
+/// Why not nalgebra's `balance_parlett_reinsch`: it squares the norms, so an entry near 1e160
+/// (or a subnormal one) overflows or underflows them, and its `while` loops then never end
+/// (`inf / 2 = inf`): `tdyn analyze --ke 1e300` spun forever in it. Here the norms are not
+/// squared, each scaling is a bounded number of steps, and the sweeps are capped: a matrix
+/// that would need more is left as balanced as it got (balancing only improves accuracy; the
+/// eigenvalues are the same either way).
+///
+/// Returns the diagonal `d` of the similarity: the result is `D^-1 A D` (entry `(i, j)`
+/// multiplied by `d_j / d_i`), exactly, since every factor is a power of 2.
+pub(crate) fn balance(m: &mut DMatrix<f64>) -> Vec<f64> {
+    const RADIX: f64 = 2.0;
+    // 2^±1100 covers every ratio of finite doubles; 100 sweeps is far more than real
+    // matrices need (LAPACK's gebal typically converges in a handful).
+    const MAX_STEPS: usize = 1100;
+    const MAX_SWEEPS: usize = 100;
+    let n = m.nrows();
+    let mut d = vec![1.0; n];
+    for _ in 0..MAX_SWEEPS {
+        let mut converged = true;
+        for i in 0..n {
+            // Off-diagonal 1-norms (the diagonal is invariant under the similarity).
+            let (mut c, mut r) = (0.0f64, 0.0f64);
+            for j in 0..n {
+                if j != i {
+                    c += m[(j, i)].abs();
+                    r += m[(i, j)].abs();
+                }
+            }
+            if !(c.is_finite() && r.is_finite()) || c == 0.0 || r == 0.0 {
+                continue;
+            }
+            let sum = c + r;
+            let mut f = 1.0f64;
+            let mut steps = 0;
+            while c < r / RADIX && steps < MAX_STEPS {
+                c *= RADIX;
+                r /= RADIX;
+                f *= RADIX;
+                steps += 1;
+            }
+            while c >= r * RADIX && steps < MAX_STEPS {
+                c /= RADIX;
+                r *= RADIX;
+                f /= RADIX;
+                steps += 1;
+            }
+            if c + r < 0.95 * sum && f.is_finite() && f > 0.0 {
+                converged = false;
+                d[i] *= f;
+                for j in 0..n {
+                    m[(j, i)] *= f;
+                    m[(i, j)] /= f;
+                }
+            }
+        }
+        if converged {
+            break;
+        }
+    }
+    d
 }
 
 impl Add for &Poly {
@@ -617,6 +683,25 @@ mod tests {
         let (q, r) = Poly::constant(3.0).div_rem(&a).unwrap();
         assert!(q.is_zero());
         assert_eq!(r, Poly::constant(3.0));
+    }
+
+    /// Regression: nalgebra's balancing squared the norms and looped forever once they
+    /// overflowed (`tdyn analyze --ke 1e300`, `tdyn design --kp 1e-300` never returned).
+    #[test]
+    fn eigenvalues_of_extreme_matrices_return() {
+        for scale in [1e300, 1e-300, 1e160, 1e-170] {
+            let m =
+                DMatrix::from_row_slice(3, 3, &[0.0, 1.0, 0.0, 0.0, 0.0, 1.0, -scale, -1.0, -2.0]);
+            let _ = eigenvalues(m);
+            let p = Poly::from_highest_first(&[1.0, 200.0, 70800.0, 2_624_000.0, scale]);
+            let _ = p.roots();
+        }
+        // Balancing keeps the eigenvalues of an ordinary badly scaled matrix.
+        let m = DMatrix::from_row_slice(2, 2, &[0.0, 1e-6, -1e6, 0.0]);
+        let mut ev = eigenvalues(m).unwrap();
+        ev.sort_by(|a, b| a.im.total_cmp(&b.im));
+        assert!((ev[0] - C64::new(0.0, -1.0)).norm() < 1e-12, "{ev:?}");
+        assert!((ev[1] - C64::new(0.0, 1.0)).norm() < 1e-12, "{ev:?}");
     }
 
     #[test]
