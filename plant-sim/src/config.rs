@@ -76,6 +76,12 @@ pub struct PlantConfig {
     /// Constant force on a static load [N] (the paper's `f_0`; default none).
     #[serde(default)]
     pub load_n: [f64; 2],
+    /// Study option: torques applied this many cycles late (default 0, at most 16).
+    #[serde(default)]
+    pub torque_delay_cycles: u32,
+    /// Study option: force readings published this many cycles late (default 0, at most 16).
+    #[serde(default)]
+    pub sensor_delay_cycles: u32,
     /// Runner behaviour.
     #[serde(default)]
     pub bridge: BridgeConfig,
@@ -155,6 +161,8 @@ impl ValidatedPlant {
             start: p.start,
             sensor: p.sensor,
             load_n: p.load_n,
+            torque_delay_cycles: p.torque_delay_cycles,
+            sensor_delay_cycles: p.sensor_delay_cycles,
         };
         sim.validate()
             .map_err(|e| err(format!("plant.{}", e.key), e.problem))?;

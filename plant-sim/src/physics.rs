@@ -6,6 +6,7 @@
 //! - [`sensor`]: [`SensorConfig`] and [`ForceSensor`] (bias plus reproducible Gaussian noise).
 //! - [`config`]: [`SimConfig`] (the `[plant]` table), [`StartConfig`], validation.
 //! - [`sim`]: [`Sim`], the plant state and its RK4 `step`.
+//! - [`delay`]: [`DelayLine`], the fixed ring behind the torque and sensor delay study options.
 //!
 //! Sign convention (SPEC section 1): `f` is the force the tool exerts ON the environment, in
 //! task axes `[f_y, f_z]`; the environment pushes back with `-f`, so the arm obeys
@@ -15,11 +16,13 @@
 //! that turns non-finite is refused and reported by [`Sim::diverged`].
 
 pub mod config;
+pub mod delay;
 pub mod environment;
 pub mod sensor;
 pub mod sim;
 
 pub use config::{MAX_OMEGA_STEP, SimConfig, StartConfig};
+pub use delay::DelayLine;
 pub use environment::EnvironmentConfig;
 pub use sensor::{ForceSensor, SensorConfig};
 pub use sim::{PlantRates, Sim};

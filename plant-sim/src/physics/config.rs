@@ -58,6 +58,16 @@ pub struct SimConfig {
     /// disturbance `f_0`, Eq. 5): sensed, and felt by the arm as `-J^T f_0`. Default none.
     #[serde(default)]
     pub load_n: [f64; 2],
+    /// Study option: the plant applies the torque it was given this many steps earlier
+    /// (default 0; at most [`super::delay::MAX_DELAY_CYCLES`]). Until that many torques came,
+    /// it applies the first one. For checking the stability analysis against whole cycles of
+    /// delay in a deterministic lockstep run; never on a real robot.
+    #[serde(default)]
+    pub torque_delay_cycles: u32,
+    /// Study option: each force reading published is the one measured this many readings
+    /// earlier (default 0, at most [`super::delay::MAX_DELAY_CYCLES`]); until then, the first.
+    #[serde(default)]
+    pub sensor_delay_cycles: u32,
 }
 
 impl SimConfig {
@@ -72,6 +82,8 @@ impl SimConfig {
             start: StartConfig::paper(),
             sensor: SensorConfig::default(),
             load_n: [0.0; 2],
+            torque_delay_cycles: 0,
+            sensor_delay_cycles: 0,
         }
     }
 
@@ -109,6 +121,20 @@ impl SimConfig {
         self.sensor.validate().map_err(|e| e.under("sensor"))?;
         require_finite("load_n[0]", self.load_n[0])?;
         require_finite("load_n[1]", self.load_n[1])?;
+        for (key, d) in [
+            ("torque_delay_cycles", self.torque_delay_cycles),
+            ("sensor_delay_cycles", self.sensor_delay_cycles),
+        ] {
+            if d > super::delay::MAX_DELAY_CYCLES {
+                return Err(ConfigError::new(
+                    key,
+                    format!(
+                        "must be at most {} cycles, got {d}; it is a study option (0 for none)",
+                        super::delay::MAX_DELAY_CYCLES
+                    ),
+                ));
+            }
+        }
         arm.inverse_kinematics(self.start.tip_m, self.start.elbow)
             .map_err(|e| ConfigError::new("start.tip_m", e.to_string()))?;
         self.check_contact_resolution(&arm)
@@ -197,6 +223,15 @@ mod tests {
         let mut c = SimConfig::paper();
         c.period_s = 0.0;
         assert_eq!(c.validate().unwrap_err().key, "period_s");
+
+        let mut c = SimConfig::paper();
+        c.torque_delay_cycles = 17;
+        let err = c.validate().unwrap_err();
+        assert_eq!(err.key, "torque_delay_cycles");
+        assert!(err.problem.contains("at most 16"), "{err}");
+        c.torque_delay_cycles = 16;
+        c.sensor_delay_cycles = 1000;
+        assert_eq!(c.validate().unwrap_err().key, "sensor_delay_cycles");
     }
 
     #[test]

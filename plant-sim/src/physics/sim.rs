@@ -2,7 +2,7 @@
 
 use tdyn_model::{JointVec, Manipulator, Mat, TaskVec, TwoLinkPlanar};
 
-use super::{ConfigError, EnvironmentConfig, ForceSensor, SimConfig};
+use super::{ConfigError, DelayLine, EnvironmentConfig, ForceSensor, SimConfig};
 
 /// Joint accelerations and contact force of the plant at one state under one torque.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -35,6 +35,9 @@ pub struct Sim {
     diverged: bool,
     /// Constant force the tool exerts on a static load [N] (the paper's `f_0`).
     load_n: TaskVec<2>,
+    /// Study options: the torque applied and the force published, whole steps late.
+    torque_delay: DelayLine<JointVec<2>>,
+    sensor_delay: DelayLine<TaskVec<2>>,
 }
 
 impl Sim {
@@ -59,6 +62,8 @@ impl Sim {
             steps: 0,
             diverged: false,
             load_n: TaskVec::<2>::new(config.load_n[0], config.load_n[1]),
+            torque_delay: DelayLine::new(config.torque_delay_cycles, JointVec::<2>::zeros()),
+            sensor_delay: DelayLine::new(config.sensor_delay_cycles, TaskVec::<2>::zeros()),
         })
     }
 
@@ -69,7 +74,10 @@ impl Sim {
     /// torque are left at their last finite values and [`Sim::diverged`] is set (sticky until
     /// [`Sim::reset_to`]); time still advances, so the shell's clock and sequence numbers stay
     /// consistent, and the next step tries again from the kept state.
+    ///
+    /// With `torque_delay_cycles = d` the torque held is the one given `d` steps earlier.
     pub fn step(&mut self, tau_nm: &JointVec<2>) {
+        let tau_nm = &self.torque_delay.push(*tau_nm);
         let h = self.step_s;
         let (mut q, mut qd) = (self.q_rad, self.qd_rad_s);
         for _ in 0..self.substeps {
@@ -217,10 +225,12 @@ impl Sim {
     }
 
     /// One force-sensor reading at the current state \[N\]: [`Sim::contact_force_n`] plus the
-    /// sensor's bias and noise (advances the noise generator).
+    /// sensor's bias and noise (advances the noise generator). With `sensor_delay_cycles = d`
+    /// it returns the reading taken `d` calls earlier (one call per published sample).
     pub fn sensed_force_n(&mut self) -> TaskVec<2> {
         let f_n = self.contact_force_n();
-        self.sensor.measure(&f_n)
+        let reading = self.sensor.measure(&f_n);
+        self.sensor_delay.push(reading)
     }
 
     /// Whether the environment is pushing on the tip now (`f_z < 0`). A tip below the surface
@@ -606,6 +616,47 @@ mod tests {
         sim.reset_to(&JointVec::<2>::new(f64::INFINITY, 0.0), &qd);
         assert!(sim.diverged());
         assert_eq!(sim.q_rad(), q);
+    }
+
+    /// A torque delay of d is the delay-free plant fed the first torque d more times and
+    /// every later one d steps late; a sensor delay of d publishes the reading of d calls ago.
+    #[test]
+    fn torque_and_sensor_delays_shift_by_whole_steps() {
+        let torques: Vec<JointVec<2>> = (0..6)
+            .map(|i| JointVec::<2>::new(300.0 + 10.0 * i as f64, 40.0 - 3.0 * i as f64))
+            .collect();
+        let mut late = Sim::new(&SimConfig {
+            torque_delay_cycles: 2,
+            sensor_delay_cycles: 3,
+            ..SimConfig::paper()
+        })
+        .unwrap();
+        let mut now = paper();
+        // In contact, so the readings change from step to step.
+        let q = q_at(&now, 2.1, -0.001);
+        late.reset_to(&q, &JointVec::<2>::zeros());
+        now.reset_to(&q, &JointVec::<2>::zeros());
+        let shifted = [0, 0, 0, 1, 2, 3];
+        let mut readings = Vec::new();
+        for (i, tau) in torques.iter().enumerate() {
+            readings.push((late.sensed_force_n(), now.sensed_force_n()));
+            late.step(tau);
+            now.step(&torques[shifted[i]]);
+            assert_eq!(late.q_rad(), now.q_rad(), "step {i}");
+            assert_eq!(late.applied_torque_nm(), torques[shifted[i]]);
+        }
+        // The readings of the delay-free plant differ from step to step (the test can fail).
+        assert!(readings.windows(2).all(|w| w[0].1 != w[1].1));
+        // Both plants pass through the same states (asserted above), so the late one
+        // publishes its twin's readings three calls late, and its first reading until then.
+        for (i, (got, _)) in readings.iter().enumerate() {
+            let want = if i < 3 {
+                readings[0].1
+            } else {
+                readings[i - 3].1
+            };
+            assert_eq!(*got, want, "reading {i}");
+        }
     }
 
     #[test]
