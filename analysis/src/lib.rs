@@ -16,7 +16,8 @@
 //!   verdict and stiffest stable environment. This is the stability verdict to trust; the
 //!   rigid-arm model in [`contact`] is its limit `m_eff -> infinity`.
 //! - [`design`](mod@design): pole placement (Eq. 16): solve `G D + E N = c Q` for `H`.
-//! - [`report`]: [`analyze_axis`] and the [`AxisReport`] behind `tdyn analyze --json`.
+//! - [`report`]: [`analyze_axis_sampled`] (and the rigid-arm [`analyze_axis`]), the
+//!   [`AxisReport`] behind `tdyn analyze --json`.
 //!
 //! Nothing here knows about clocks, threads, files or IPC. [`SosFilter::step`] is the only
 //! function meant for the real-time path (fixed size, no allocation, no panics); everything
@@ -40,8 +41,8 @@ pub use design::{Design, DesignError, DesignMode, DesignRequest, design, parse_r
 pub use filter::{Discretization, FilterError, MAX_FILTER_ORDER, SosFilter, SosSection};
 pub use poly::{C64, Poly, PolyError};
 pub use report::{
-    AxisReport, Report, SensitivityReport, SensitivitySummary, analyze_axis,
-    analyze_axis_with_delay,
+    AxisReport, DelayBound, Report, SampledModel, SensitivityReport, SensitivitySummary,
+    analyze_axis, analyze_axis_sampled, analyze_axis_sampled_free, analyze_axis_with_delay,
 };
 pub use sampled::{ForceFilter, MAX_DELAY_CYCLES, SampledBound, SampledLoop, SampledVerdict};
 pub use tf::{PeakGain, TfError, TransferFunction, bode};

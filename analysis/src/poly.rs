@@ -505,6 +505,8 @@ pub(crate) fn balance(m: &mut DMatrix<f64>) -> Vec<f64> {
     // matrices need (LAPACK's gebal typically converges in a handful).
     const MAX_STEPS: usize = 1100;
     const MAX_SWEEPS: usize = 100;
+    const MAX_SCALE: f64 = 2.037035976334486e90; // 2^300
+    const MIN_SCALE: f64 = 1.0 / MAX_SCALE;
     let n = m.nrows();
     let mut d = vec![1.0; n];
     for _ in 0..MAX_SWEEPS {
@@ -536,7 +538,11 @@ pub(crate) fn balance(m: &mut DMatrix<f64>) -> Vec<f64> {
                 f /= RADIX;
                 steps += 1;
             }
-            if c + r < 0.95 * sum && f.is_finite() && f > 0.0 {
+            // Keep every accumulated factor within 2^±300: a matrix that needs more (entries
+            // 1e180 apart) gains nothing from balancing, and a scale beyond that could
+            // overflow when a caller undoes the similarity.
+            let total = d[i] * f;
+            if c + r < 0.95 * sum && (MIN_SCALE..=MAX_SCALE).contains(&total) {
                 converged = false;
                 d[i] *= f;
                 for j in 0..n {

@@ -1,51 +1,86 @@
 //! `tdyn analyze`: every axis of a controller config against an environment `E(s)` (paper
-//! Secs. 3-4): free and contact roots (Eq. 10), the sampled loop's poles, the tracking mode
-//! (Theorem 3.1, Fact 3.1), the four sensitivities (Eq. 9) and the stiffest stable
-//! environment; as text, as one JSON object (`--json`), and as PNG plots (`--plots`).
+//! Secs. 3-4): free and contact roots (Eq. 10), the tracking mode (Theorem 3.1, Fact 3.1),
+//! the four sensitivities (Eq. 9), and the stability of the loop as it runs: sampled at the
+//! real period with the real discretization, the arm's effective mass at the contact, and the
+//! delay the configured timing produces (`tdyn_analysis::sampled`); the stiffest stable
+//! environment for that delay and for one and two cycles more. As text, as one JSON object
+//! (`--json`), and as PNG plots (`--plots`). Exit code 3 when a loop is unstable.
 //!
-//! The mathematics is `tdyn_analysis`'s; this module reads files, picks the environment,
-//! formats and draws.
+//! The mathematics is `tdyn_analysis`'s; this module reads files, picks the environment, the
+//! contact pose and the delay, formats and draws.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
 
 use anyhow::{Context, Result, anyhow};
 use clap::Args;
 use plotters::prelude::*;
 use serde::{Deserialize, Serialize};
-use tdyn_analysis::contact::KE_SEARCH_MAX;
 use tdyn_analysis::{
-    AxisReport, AxisSpec, ContactLoop, Discretization, Environment, Report, SensitivitySummary,
-    StepInput, StepResponse, Tracking, TransferFunction, analyze_axis, bode,
+    AnalysisError, AxisReport, AxisSpec, ContactLoop, Discretization, Environment, Report,
+    SampledLoop, SensitivitySummary, StepInput, StepResponse, Tracking, TransferFunction,
+    analyze_axis_sampled, analyze_axis_sampled_free, bode,
 };
-use tdyn_controller::config::{ControllerConfig, parse_toml, read_scenario_text};
+use tdyn_controller::Tick;
+use tdyn_controller::config::{
+    ControllerConfig, PAPER_SCENARIO, PLANAR2_AXES, parse_toml, read_scenario_text,
+};
+use tdyn_model::{Elbow, Manipulator, TwoLinkParams, TwoLinkPlanar};
+use tdyn_plant_sim::config::Clock;
 use tdyn_plant_sim::physics::EnvironmentConfig;
+use tdyn_plant_sim::physics::delay::MAX_DELAY_CYCLES;
 
 use crate::BadInput;
 use crate::plots::register_font;
 
+/// Exit code of `tdyn analyze` when a loop is unstable (0: stable, 2: bad input).
+pub const EXIT_UNSTABLE: u8 = 3;
+
 /// Arguments of `tdyn analyze`.
 #[derive(Debug, Args, Clone)]
+#[command(
+    after_help = "Exit codes: 0 every loop stable; 3 a loop is unstable (the report \
+    says which and why); 2 bad input (the message names the file, key or option); 1 other \
+    errors. The sampled verdict assumes the delay the timing produces: lockstep plant 0, \
+    tick = state 0, tick = timer against a real-time plant 1 cycle, plus the plant's \
+    torque_delay_cycles / sensor_delay_cycles study options."
+)]
 pub struct AnalyzeArgs {
     /// TOML file with a [controller] table (a scenario file will do; its other tables are
     /// ignored). Default: the [controller] of --scenario if it has one, else the built-in
     /// paper scenario.
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
-    /// Scenario file whose [plant.environment] gives E(s) = M_E s^2 + C_E s + K_E. Default:
-    /// the config file's [plant.environment], else its [controller.expected_environment].
+    /// Scenario file whose [plant.environment] gives E(s) = M_E s^2 + C_E s + K_E (and whose
+    /// [plant] gives the clock and the delay study options). Default: the config file's
+    /// [plant.environment], else its [controller.expected_environment].
     #[arg(long, value_name = "FILE")]
     pub scenario: Option<PathBuf>,
-    /// Environment stiffness K_E [N/m] (overrides the file's).
+    /// Environment stiffness K_E [N/m] (overrides the file's), 0 to 1e12.
     #[arg(long, value_name = "N/m", allow_negative_numbers = true)]
     pub ke: Option<f64>,
-    /// Environment damping C_E [N s/m] (overrides the file's).
+    /// Environment damping C_E [N s/m] (overrides the file's), 0 to 1e9.
     #[arg(long, value_name = "Ns/m", allow_negative_numbers = true)]
     pub ce: Option<f64>,
-    /// Environment mass M_E [kg] (overrides the file's).
+    /// Environment mass M_E [kg] (overrides the file's), 0 to 1e6.
     #[arg(long, value_name = "kg", allow_negative_numbers = true)]
     pub me: Option<f64>,
+    /// Plant clock the verdict assumes, as `tdyn run --plant-clock` (default: plant.clock).
+    #[arg(long, value_enum)]
+    pub plant_clock: Option<Clock>,
+    /// Controller tick the verdict assumes, as `tdyn run --tick` (default: controller.tick).
+    #[arg(long, value_enum)]
+    pub tick: Option<Tick>,
+    /// Study: the plant applies each torque N cycles late (overrides
+    /// plant.torque_delay_cycles; 0 to 16), on top of the timing's delay.
+    #[arg(long, value_name = "N")]
+    pub torque_delay: Option<u32>,
+    /// Study: the plant publishes each force reading N cycles late (overrides
+    /// plant.sensor_delay_cycles; 0 to 16).
+    #[arg(long, value_name = "N")]
+    pub sensor_delay: Option<u32>,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -61,6 +96,20 @@ const STEP_FORCE_N: f64 = -100.0;
 /// Frequency range of the Bode plots [rad/s].
 const BODE_RANGE_RAD_S: (f64, f64) = (0.1, 1e4);
 
+/// The axis the environment pushes along in the sampled model: the plant's environment is
+/// a surface `z_s(y)` that pushes along z only (frictionless, `f_y = 0`), so along y the
+/// sampled loop is the free one. (The continuous fields keep the paper's diagonal `E`.)
+const CONTACT_AXIS: &str = "z";
+
+/// The bound table: the assumed torque delay, and one and two cycles more.
+const EXTRA_DELAYS: [usize; 3] = [0, 1, 2];
+
+/// Ranges of the environment the analysis accepts: beyond them the numbers mean nothing
+/// physical and only cost time (`K_E` up to the stiffness search's limit).
+const KE_MAX_N_PER_M: f64 = tdyn_analysis::contact::KE_SEARCH_MAX;
+const CE_MAX_NS_PER_M: f64 = 1e9;
+const ME_MAX_KG: f64 = 1e6;
+
 /// The parts of a TOML file `tdyn analyze` reads; every other table is ignored.
 #[derive(Debug, Deserialize)]
 struct ControllerPart {
@@ -68,13 +117,49 @@ struct ControllerPart {
 }
 
 #[derive(Debug, Deserialize)]
-struct EnvironmentPart {
+struct PlantFilePart {
     plant: Option<PlantPart>,
 }
 
 #[derive(Debug, Deserialize)]
 struct PlantPart {
     environment: Option<EnvironmentConfig>,
+    clock: Option<Clock>,
+    torque_delay_cycles: Option<u32>,
+    sensor_delay_cycles: Option<u32>,
+}
+
+#[derive(Debug, Deserialize)]
+struct TaskFilePart {
+    task: Option<TaskPart>,
+}
+
+#[derive(Debug, Deserialize)]
+struct TaskPart {
+    start_x_m: Vec<f64>,
+}
+
+/// The delay the verdict assumes, and why.
+#[derive(Debug, Clone, Serialize)]
+pub struct Timing {
+    /// Plant clock assumed.
+    pub plant_clock: &'static str,
+    /// Controller tick assumed.
+    pub tick: &'static str,
+    /// Cycles of torque delay from the timing alone.
+    pub timing_delay_cycles: usize,
+    /// The plant's torque delay study option.
+    pub plant_torque_delay_cycles: usize,
+    /// The plant's sensor delay study option.
+    pub plant_sensor_delay_cycles: usize,
+    /// Total torque delay the verdict assumes.
+    pub torque_delay_cycles: usize,
+    /// Total sensor delay the verdict assumes.
+    pub sensor_delay_cycles: usize,
+    /// Why, in words.
+    pub reason: String,
+    /// Where the clock, tick and study options came from.
+    pub source: String,
 }
 
 /// One axis: what was analysed and what came out.
@@ -101,8 +186,23 @@ pub struct Analysis {
     pub period_s: f64,
     /// Discretization of `H`.
     pub discretization: Discretization,
+    /// The delay assumed.
+    pub timing: Timing,
+    /// The tip position the effective masses are taken at [m].
+    pub contact_pose_m: [f64; 2],
+    /// Where that pose came from.
+    pub contact_pose_source: String,
     /// Per axis, in config order.
     pub axes: Vec<AxisAnalysis>,
+}
+
+/// What `tdyn analyze` prints, and whether every loop is stable (else exit code 3).
+#[derive(Debug)]
+pub struct Output {
+    /// For stdout.
+    pub text: String,
+    /// Every axis stable in free motion, in contact and sampled.
+    pub stable: bool,
 }
 
 /// The `--json` object: the issue's `{"axes": {...}}` plus context keys.
@@ -115,13 +215,18 @@ struct JsonOut {
     controller_source: String,
     period_s: f64,
     discretization: Discretization,
+    timing: Timing,
+    contact_pose_m: [f64; 2],
+    contact_pose_source: String,
     /// Every axis stable in free motion, in contact and sampled.
     stable: bool,
 }
 
-/// Runs `tdyn analyze`; returns what to print on stdout.
-pub fn run(args: &AnalyzeArgs) -> Result<String> {
-    let analysis = analyze(args)?;
+/// Runs `tdyn analyze`; returns what to print on stdout and the verdict. `stop` is the
+/// ctrl-c flag: the stiffness searches check it.
+pub fn run(args: &AnalyzeArgs, stop: &AtomicBool) -> Result<Output> {
+    let analysis = analyze(args, stop)?;
+    let stable = all_stable(&analysis);
     let mut out = if args.json {
         let report = Report {
             axes: analysis
@@ -137,7 +242,10 @@ pub fn run(args: &AnalyzeArgs) -> Result<String> {
             controller_source: analysis.controller_source.clone(),
             period_s: analysis.period_s,
             discretization: analysis.discretization,
-            stable: all_stable(&analysis),
+            timing: analysis.timing.clone(),
+            contact_pose_m: analysis.contact_pose_m,
+            contact_pose_source: analysis.contact_pose_source.clone(),
+            stable,
         };
         serde_json::to_string_pretty(&json)? + "\n"
     } else {
@@ -165,11 +273,12 @@ pub fn run(args: &AnalyzeArgs) -> Result<String> {
             out.push('\n');
         }
     }
-    Ok(out)
+    Ok(Output { text: out, stable })
 }
 
-/// Reads the files, picks the environment and analyses every axis.
-pub fn analyze(args: &AnalyzeArgs) -> Result<Analysis> {
+/// Reads the files, picks the environment, the contact pose and the delay, and analyses
+/// every axis.
+pub fn analyze(args: &AnalyzeArgs, stop: &AtomicBool) -> Result<Analysis> {
     let scenario = match &args.scenario {
         Some(p) => Some(read(Some(p))?),
         None => None,
@@ -204,11 +313,17 @@ pub fn analyze(args: &AnalyzeArgs) -> Result<Analysis> {
             }
         }
     };
+    // The [plant] that runs: --scenario's, else the config file's own.
+    let (plant_file, plant_text) = match &scenario {
+        Some((f, t)) => (f.as_str(), t.as_str()),
+        None => (controller_source.as_str(), controller_text.as_str()),
+    };
+    let plant = plant_of(plant_file, plant_text)?;
     let (env, environment_source) = environment(
         args,
-        scenario.as_ref(),
+        plant.as_ref(),
+        plant_file,
         &controller_source,
-        &controller_text,
         &controller,
     )?;
     if controller.axes.is_empty() {
@@ -218,16 +333,45 @@ pub fn analyze(args: &AnalyzeArgs) -> Result<Analysis> {
         ))
         .into());
     }
+    let timing = timing(args, plant.as_ref(), plant_file, &controller)?;
+    let (contact_pose_m, contact_pose_source) =
+        contact_pose(&controller_source, &controller_text, scenario.as_ref())?;
+    let m_eff = contact_mass_kg(&controller.model, contact_pose_m).map_err(|e| {
+        BadInput(format!(
+            "{controller_source}: controller.model at the contact pose ({}, {}) m from \
+             {contact_pose_source}: {e}",
+            contact_pose_m[0], contact_pose_m[1]
+        ))
+    })?;
     let mut axes = Vec::new();
     for (name, a) in &controller.axes {
+        let Some(i) = PLANAR2_AXES.iter().position(|n| n == name) else {
+            return Err(BadInput(format!(
+                "{controller_source}: controller.axes.{name}: unknown axis: the planar arm \
+                 has axes {}",
+                PLANAR2_AXES.join(" and ")
+            ))
+            .into());
+        };
         let spec = AxisSpec::new(a.kp_per_s2, a.kv_per_s, &a.h_num, &a.h_den);
-        let report = analyze_axis(&spec, &env, controller.period_s, controller.discretization)
-            .map_err(|e| {
+        let lp = SampledLoop::new(controller.period_s, controller.discretization, m_eff[i])
+            .with_delays(timing.torque_delay_cycles, timing.sensor_delay_cycles);
+        let report = if *name == CONTACT_AXIS {
+            analyze_axis_sampled(&spec, &env, &lp, &EXTRA_DELAYS, Some(stop))
+        } else {
+            analyze_axis_sampled_free(&spec, &env, &lp, &EXTRA_DELAYS)
+        }
+        .map_err(|e| -> anyhow::Error {
+            if e == AnalysisError::Cancelled {
+                anyhow!("tdyn analyze: {e}")
+            } else {
                 BadInput(format!(
                     "{controller_source}: controller.axes.{name} (period_s = {}): {e}",
                     controller.period_s
                 ))
-            })?;
+                .into()
+            }
+        })?;
         axes.push(AxisAnalysis {
             name: name.clone(),
             spec,
@@ -240,8 +384,198 @@ pub fn analyze(args: &AnalyzeArgs) -> Result<Analysis> {
         env,
         period_s: controller.period_s,
         discretization: controller.discretization,
+        timing,
+        contact_pose_m,
+        contact_pose_source,
         axes,
     })
+}
+
+/// Effective mass of the arm at the contact along each task axis `[y, z]`,
+/// `1 / (J M^-1 J^T)_ii`, of `model` (the controller's, as the law uses it) with the tip at
+/// `tip_m` on the elbow-up branch. The start position of the task is where the paper's arm
+/// meets the surface. (A candidate to move next to the model once there are other arms.)
+pub fn contact_mass_kg(model: &TwoLinkParams, tip_m: [f64; 2]) -> Result<[f64; 2], String> {
+    let arm = TwoLinkPlanar::new(*model).map_err(|e| format!("{}: {}", e.key, e.problem))?;
+    let q = arm
+        .inverse_kinematics(tip_m, Elbow::Up)
+        .map_err(|e| e.to_string())?;
+    let j = arm.jacobian(&q);
+    let m_inv = arm
+        .mass_matrix(&q)
+        .try_inverse()
+        .ok_or("the mass matrix is singular there")?;
+    let mobility = j * m_inv * j.transpose();
+    let mut m = [0.0; 2];
+    for (i, slot) in m.iter_mut().enumerate() {
+        let v = mobility[(i, i)];
+        if !(v.is_finite() && v > 0.0) {
+            return Err(format!(
+                "the arm cannot move along axis {} there (J M^-1 J^T has {v} on its diagonal): \
+                 the pose is singular",
+                PLANAR2_AXES[i]
+            ));
+        }
+        *slot = 1.0 / v;
+    }
+    Ok(m)
+}
+
+/// [`contact_mass_kg`] of the built-in paper scenario: its controller model at its task start.
+pub(crate) fn paper_contact_mass_kg() -> Result<[f64; 2]> {
+    let file = "<built-in paper scenario>";
+    let c = controller_of(file, PAPER_SCENARIO)?
+        .ok_or_else(|| anyhow!("the built-in scenario has no [controller]"))?;
+    let (pose, _) = contact_pose(file, PAPER_SCENARIO, None)?;
+    contact_mass_kg(&c.model, pose).map_err(|e| anyhow!("{file}: {e}"))
+}
+
+/// The cycles of torque delay the configured timing produces, and why (see
+/// plant-sim/src/bridge.rs: a real-time plant applies the newest torque at its next tick, over
+/// the coming period of simulated time).
+pub fn timing_delay_cycles(clock: Clock, tick: Tick) -> (usize, &'static str) {
+    match (clock, tick) {
+        (Clock::Lockstep, _) => (
+            0,
+            "lockstep plant: it publishes state k, waits for the torque answering k and holds \
+             it over the next period",
+        ),
+        (Clock::Realtime, Tick::State) => (
+            0,
+            "tick = state: each state releases a cycle and the answer reaches the plant before \
+             its next tick, which holds it over the coming period (an answer later than that \
+             adds a cycle)",
+        ),
+        (Clock::Realtime, Tick::Timer) => (
+            1,
+            "tick = timer against a free-running real-time plant: depending on the two clocks' \
+             phase a torque answers the newest state or the one before, so one cycle is \
+             assumed (a late cycle adds more: README's real-time run shows states up to 2.8 ms \
+             old)",
+        ),
+    }
+}
+
+fn timing(
+    args: &AnalyzeArgs,
+    plant: Option<&PlantPart>,
+    plant_file: &str,
+    controller: &ControllerConfig,
+) -> Result<Timing> {
+    let clock = args
+        .plant_clock
+        .or(plant.and_then(|p| p.clock))
+        .unwrap_or_default();
+    let tick = args.tick.unwrap_or(controller.tick);
+    let (timing_delay, why) = timing_delay_cycles(clock, tick);
+    let mut source = vec![
+        if args.plant_clock.is_some() {
+            "--plant-clock".to_string()
+        } else if plant.and_then(|p| p.clock).is_some() {
+            format!("{plant_file} plant.clock")
+        } else {
+            "the default plant clock (realtime)".to_string()
+        },
+        if args.tick.is_some() {
+            "--tick".to_string()
+        } else {
+            "controller.tick".to_string()
+        },
+    ];
+    let mut study = |flag: Option<u32>, key: &str, file_value: Option<u32>| -> Result<usize> {
+        let (v, from) = match (flag, file_value) {
+            (Some(v), _) => (
+                v,
+                format!("--{}", key.replace("_cycles", "").replace('_', "-")),
+            ),
+            (None, Some(v)) => (v, format!("{plant_file} plant.{key}")),
+            (None, None) => return Ok(0),
+        };
+        if v > MAX_DELAY_CYCLES {
+            return Err(BadInput(format!(
+                "{from} = {v}: the plant's delay study option takes 0 to {MAX_DELAY_CYCLES} cycles"
+            ))
+            .into());
+        }
+        source.push(from);
+        Ok(v as usize)
+    };
+    let plant_torque = study(
+        args.torque_delay,
+        "torque_delay_cycles",
+        plant.and_then(|p| p.torque_delay_cycles),
+    )?;
+    let plant_sensor = study(
+        args.sensor_delay,
+        "sensor_delay_cycles",
+        plant.and_then(|p| p.sensor_delay_cycles),
+    )?;
+    let mut reason = format!("{timing_delay} from the timing ({why})");
+    if plant_torque > 0 {
+        let _ = write!(
+            reason,
+            ", plus {plant_torque} from the plant's torque delay study option"
+        );
+    }
+    if plant_sensor > 0 {
+        let _ = write!(
+            reason,
+            "; force readings {plant_sensor} cycle(s) old from the plant's sensor delay study \
+             option"
+        );
+    }
+    Ok(Timing {
+        plant_clock: clock.name(),
+        tick: tick.name(),
+        timing_delay_cycles: timing_delay,
+        plant_torque_delay_cycles: plant_torque,
+        plant_sensor_delay_cycles: plant_sensor,
+        torque_delay_cycles: timing_delay + plant_torque,
+        sensor_delay_cycles: plant_sensor,
+        reason,
+        source: source.join(", "),
+    })
+}
+
+/// The tip position the effective masses are taken at: the task's start position (`[task]
+/// start_x_m` of the controller's file, else of --scenario, else the built-in paper task).
+fn contact_pose(
+    controller_source: &str,
+    controller_text: &str,
+    scenario: Option<&(String, String)>,
+) -> Result<([f64; 2], String)> {
+    let mut candidates = vec![(controller_source, controller_text)];
+    if let Some((f, t)) = scenario {
+        candidates.push((f.as_str(), t.as_str()));
+    }
+    for (file, text) in candidates {
+        let part: TaskFilePart = parse_toml(file, text)
+            .map_err(|e| BadInput(format!("{} (in the [task] table): {}", e.file, e.message)))?;
+        if let Some(task) = part.task {
+            if task.start_x_m.len() != 2 || task.start_x_m.iter().any(|v| !v.is_finite()) {
+                return Err(BadInput(format!(
+                    "{file}: task.start_x_m = {:?}: give the start position as [y, z] in m",
+                    task.start_x_m
+                ))
+                .into());
+            }
+            return Ok((
+                [task.start_x_m[0], task.start_x_m[1]],
+                format!("{file} [task] start_x_m"),
+            ));
+        }
+    }
+    let part: TaskFilePart =
+        parse_toml("<built-in paper scenario>", PAPER_SCENARIO).map_err(|e| anyhow!("{e}"))?;
+    let start = part
+        .task
+        .map(|t| t.start_x_m)
+        .filter(|v| v.len() == 2)
+        .ok_or_else(|| anyhow!("the built-in paper scenario has no [task] start_x_m"))?;
+    Ok((
+        [start[0], start[1]],
+        "the built-in paper scenario's [task] start_x_m (no [task] in the files given)".into(),
+    ))
 }
 
 fn read(path: Option<&Path>) -> Result<(String, String)> {
@@ -259,63 +593,97 @@ fn controller_of(file: &str, text: &str) -> Result<Option<ControllerConfig>> {
     Ok(part.controller)
 }
 
-/// The `[plant.environment]` table of `text`, if any, validated as the plant would.
-fn plant_environment_of(file: &str, text: &str) -> Result<Option<Environment>> {
-    let part: EnvironmentPart = parse_toml(file, text).map_err(|e| {
-        BadInput(format!(
-            "{} (in the [plant.environment] table): {}",
-            e.file, e.message
-        ))
-    })?;
-    let Some(env) = part.plant.and_then(|p| p.environment) else {
-        return Ok(None);
-    };
-    env.validate()
-        .map_err(|e| BadInput(format!("{file}: plant.environment.{e}")))?;
-    Ok(Some(Environment {
-        me_kg: env.mass_kg,
-        ce_ns_per_m: env.damping_ns_per_m,
-        ke_n_per_m: env.stiffness_n_per_m,
-    }))
+/// The `[plant]` keys `tdyn analyze` reads, if the file has a `[plant]` table.
+fn plant_of(file: &str, text: &str) -> Result<Option<PlantPart>> {
+    let part: PlantFilePart = parse_toml(file, text)
+        .map_err(|e| BadInput(format!("{} (in the [plant] table): {}", e.file, e.message)))?;
+    Ok(part.plant)
+}
+
+/// Checks an environment against the ranges the analysis accepts; `name` says where each
+/// value came from (a flag or a key).
+fn check_environment(env: &Environment, name: impl Fn(&str) -> String) -> Result<()> {
+    for (key, v, max, unit) in [
+        ("ke", env.ke_n_per_m, KE_MAX_N_PER_M, "N/m"),
+        ("ce", env.ce_ns_per_m, CE_MAX_NS_PER_M, "N s/m"),
+        ("me", env.me_kg, ME_MAX_KG, "kg"),
+    ] {
+        // 0, or 1e-6 up: a subnormal stiffness means 0 and only breaks the root finding.
+        if !(v.is_finite() && (v == 0.0 || (1e-6..=max).contains(&v))) {
+            return Err(BadInput(format!(
+                "{} {v:?}: the environment must be 0 or a number from 1e-6 to {max:e} {unit} \
+                 (the paper's environment is passive; beyond that the analysis means nothing)",
+                name(key)
+            ))
+            .into());
+        }
+    }
+    Ok(())
 }
 
 /// `E(s)`: --scenario's `[plant.environment]`, else the config file's, else its
 /// `[controller.expected_environment]`; then the flags.
 fn environment(
     args: &AnalyzeArgs,
-    scenario: Option<&(String, String)>,
+    plant: Option<&PlantPart>,
+    plant_file: &str,
     controller_source: &str,
-    controller_text: &str,
     controller: &ControllerConfig,
 ) -> Result<(Environment, String)> {
     let all_flags = args.ke.is_some() && args.ce.is_some() && args.me.is_some();
-    let (mut env, mut source) = match scenario {
-        Some((file, text)) => match plant_environment_of(file, text)? {
-            Some(env) => (env, format!("{file} [plant.environment]")),
-            None if all_flags => (Environment::default(), String::new()),
-            None => {
-                return Err(BadInput(format!(
-                    "{file}: no [plant.environment] table: give a scenario file with one \
-                     (stiffness_n_per_m, damping_ns_per_m, mass_kg, ...), or all of --ke, \
-                     --ce and --me"
-                ))
-                .into());
-            }
-        },
-        None => match plant_environment_of(controller_source, controller_text)? {
-            Some(env) => (env, format!("{controller_source} [plant.environment]")),
-            None => {
-                let e = &controller.expected_environment;
-                (
-                    Environment {
-                        me_kg: e.mass_kg,
-                        ce_ns_per_m: e.damping_ns_per_m,
-                        ke_n_per_m: e.stiffness_n_per_m,
-                    },
-                    format!("{controller_source} [controller.expected_environment]"),
-                )
-            }
-        },
+    let from_plant = match plant.and_then(|p| p.environment.as_ref()) {
+        Some(env) => {
+            env.validate()
+                .map_err(|e| BadInput(format!("{plant_file}: plant.environment.{e}")))?;
+            let env = Environment {
+                me_kg: env.mass_kg,
+                ce_ns_per_m: env.damping_ns_per_m,
+                ke_n_per_m: env.stiffness_n_per_m,
+            };
+            check_environment(&env, |k| {
+                let key = match k {
+                    "ke" => "stiffness_n_per_m",
+                    "ce" => "damping_ns_per_m",
+                    _ => "mass_kg",
+                };
+                format!("{plant_file}: plant.environment.{key} =")
+            })?;
+            Some((env, format!("{plant_file} [plant.environment]")))
+        }
+        None => None,
+    };
+    let scenario_given = args.scenario.is_some();
+    let (mut env, mut source) = match from_plant {
+        Some(found) => found,
+        None if scenario_given && all_flags => (Environment::default(), String::new()),
+        None if scenario_given => {
+            return Err(BadInput(format!(
+                "{plant_file}: no [plant.environment] table: give a scenario file with one \
+                 (stiffness_n_per_m, damping_ns_per_m, mass_kg, ...), or all of --ke, \
+                 --ce and --me"
+            ))
+            .into());
+        }
+        None => {
+            let e = &controller.expected_environment;
+            let env = Environment {
+                me_kg: e.mass_kg,
+                ce_ns_per_m: e.damping_ns_per_m,
+                ke_n_per_m: e.stiffness_n_per_m,
+            };
+            check_environment(&env, |k| {
+                let key = match k {
+                    "ke" => "stiffness_n_per_m",
+                    "ce" => "damping_ns_per_m",
+                    _ => "mass_kg",
+                };
+                format!("{controller_source}: controller.expected_environment.{key} =")
+            })?;
+            (
+                env,
+                format!("{controller_source} [controller.expected_environment]"),
+            )
+        }
     };
     let mut flags = Vec::new();
     for (flag, value, slot) in [
@@ -324,17 +692,11 @@ fn environment(
         ("--me", args.me, &mut env.me_kg),
     ] {
         if let Some(v) = value {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(BadInput(format!(
-                    "{flag} {v}: the environment must be a finite number >= 0 (the paper's \
-                     environment is passive)"
-                ))
-                .into());
-            }
             *slot = v;
             flags.push(flag);
         }
     }
+    check_environment(&env, |k| format!("--{k}"))?;
     if !flags.is_empty() {
         source = if all_flags {
             "flags --ke --ce --me".to_string()
@@ -493,16 +855,24 @@ fn tracking_text(a: &AxisAnalysis) -> String {
     }
 }
 
-fn ke_text(bound: Option<f64>, given: f64) -> String {
+fn ke_text(bound: Option<f64>, given: f64, search_max: f64) -> String {
     match bound {
         None => format!(
             "unbounded (stable up to {} N/m, the search limit)",
-            num(KE_SEARCH_MAX)
+            num(search_max)
         ),
         Some(0.0) => "none (unstable for every K_E at or below the given one)".into(),
         Some(k) if k < given => format!("{} N/m (below the given K_E: unstable here)", num(k)),
         Some(k) if given > 0.0 => format!("{} N/m ({}x the given K_E)", num(k), num(k / given)),
         Some(k) => format!("{} N/m", num(k)),
+    }
+}
+
+fn cycles(n: usize) -> String {
+    if n == 1 {
+        "1 cycle".to_string()
+    } else {
+        format!("{n} cycles")
     }
 }
 
@@ -514,6 +884,7 @@ fn human(a: &Analysis) -> String {
         Discretization::Tustin => "tustin",
         Discretization::Zoh => "zoh",
     };
+    let tm = &a.timing;
     let _ = writeln!(o, "tdyn analyze: controller from {}", a.controller_source);
     let _ = writeln!(
         o,
@@ -526,9 +897,27 @@ fn human(a: &Analysis) -> String {
     );
     let _ = writeln!(
         o,
-        "  sampled at {} Hz (T = {} s), H discretized by {method}, one sample of delay",
+        "  sampled at {} Hz (T = {} s), H discretized by {method}; the loop as it runs: the \
+         arm's contact mode on its effective mass, the held J^T f_s, exact between samples",
         num(hz),
         num(a.period_s)
+    );
+    let _ = writeln!(
+        o,
+        "  delay assumed: torque {}, sensor {}: {} (plant clock {}, tick {}; from {})",
+        cycles(tm.torque_delay_cycles),
+        cycles(tm.sensor_delay_cycles),
+        tm.reason,
+        tm.plant_clock,
+        tm.tick,
+        tm.source
+    );
+    let _ = writeln!(
+        o,
+        "  contact pose ({}, {}) m (from {}), the controller's arm model",
+        num(a.contact_pose_m[0]),
+        num(a.contact_pose_m[1]),
+        a.contact_pose_source
     );
     for x in &a.axes {
         let r = &x.report;
@@ -562,7 +951,14 @@ fn human(a: &Analysis) -> String {
         );
         let _ = writeln!(
             o,
-            "  discrete poles (z-plane)   {}",
+            "  effective mass at the contact m_eff = {} kg (1 / (J M^-1 J^T)_{}{})",
+            r.m_eff_kg.map_or_else(|| "infinite".to_string(), num),
+            x.name,
+            x.name
+        );
+        let _ = writeln!(
+            o,
+            "  sampled poles (z-plane)    {}",
             roots_text(&r.discrete_poles, |[re, im]| format!(
                 " (|z| {})",
                 num(re.hypot(im))
@@ -603,14 +999,38 @@ fn human(a: &Analysis) -> String {
         }
         let _ = writeln!(
             o,
-            "  max stable K_E   continuous: {}",
-            ke_text(r.max_stable_ke_continuous, e.ke_n_per_m)
+            "  max stable K_E   continuous (Eq. 10): {}",
+            ke_text(
+                r.max_stable_ke_continuous,
+                e.ke_n_per_m,
+                tdyn_analysis::contact::KE_SEARCH_MAX
+            )
         );
-        let _ = writeln!(
-            o,
-            "                   sampled:    {}",
-            ke_text(r.max_stable_ke_discrete, e.ke_n_per_m)
-        );
+        if !r.environment_along_axis {
+            let _ = writeln!(
+                o,
+                "                   sampled: no environment along {} (the surface is \
+                 frictionless, f_{} = 0): the free loop above, whatever K_E",
+                x.name, x.name
+            );
+        }
+        for b in r
+            .max_stable_ke_by_extra_delay
+            .iter()
+            .filter(|_| r.environment_along_axis)
+        {
+            let label = match b.extra_torque_delay_cycles {
+                0 => "sampled, as assumed:".to_string(),
+                n => format!("sampled, +{}:", cycles(n)),
+            };
+            let _ = writeln!(
+                o,
+                "                   {label:<21}{} (torque delay {}, sensor {})",
+                ke_text(b.max_stable_ke, e.ke_n_per_m, r.ke_search_max_n_per_m),
+                b.torque_delay_cycles,
+                b.sensor_delay_cycles
+            );
+        }
     }
     let _ = writeln!(o);
     let _ = writeln!(o, "{}", verdict(a, method, hz));
@@ -618,6 +1038,12 @@ fn human(a: &Analysis) -> String {
 }
 
 fn verdict(a: &Analysis, method: &str, hz: f64) -> String {
+    let tm = &a.timing;
+    let delay = format!(
+        "torque delay {}, sensor delay {}",
+        cycles(tm.torque_delay_cycles),
+        cycles(tm.sensor_delay_cycles)
+    );
     let mut problems = Vec::new();
     for x in &a.axes {
         let r = &x.report;
@@ -632,7 +1058,7 @@ fn verdict(a: &Analysis, method: &str, hz: f64) -> String {
         }
         if !r.stable_discrete {
             problems.push(format!(
-                "axis {} sampled at {} Hz (largest |z| = {})",
+                "axis {} sampled at {} Hz with {delay} (largest |z| = {})",
                 x.name,
                 num(hz),
                 num(r.discrete_spectral_radius)
@@ -642,12 +1068,13 @@ fn verdict(a: &Analysis, method: &str, hz: f64) -> String {
     if problems.is_empty() {
         format!(
             "verdict: stable: every axis is stable in free motion and in contact with this \
-             environment, in continuous time and sampled at {} Hz ({method}, one sample of delay)",
+             environment, in continuous time and sampled at {} Hz ({method}, {delay})",
             num(hz)
         )
     } else {
         format!(
-            "verdict: UNSTABLE: {}; do not run this configuration against this environment",
+            "verdict: UNSTABLE: {}; do not run this configuration against this environment \
+             (exit code {EXIT_UNSTABLE})",
             problems.join("; ")
         )
     }

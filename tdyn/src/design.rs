@@ -6,18 +6,19 @@
 //! The mathematics is `tdyn_analysis::design`; a refusal is the user's to fix (exit code 2).
 
 use std::fmt::Write as _;
+use std::sync::atomic::AtomicBool;
 
 use anyhow::Result;
 use clap::{Args, ValueEnum};
 use serde_json::json;
 use tdyn_analysis::{
-    AxisSpec, C64, Design, DesignMode, DesignRequest, Discretization, Environment, analyze_axis,
-    design, parse_roots,
+    AnalysisError, AxisSpec, C64, Design, DesignMode, DesignRequest, Discretization, Environment,
+    MAX_DELAY_CYCLES, MAX_FILTER_ORDER, SampledLoop, analyze_axis_sampled, design, parse_roots,
 };
 use tdyn_controller::config::PLANAR2_AXES;
 
 use crate::BadInput;
-use crate::analyze::{num, num_sig, poly_text, roots_text};
+use crate::analyze::{num, num_sig, paper_contact_mass_kg, poly_text, roots_text};
 
 /// Tracking mode on the command line.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -86,13 +87,95 @@ pub struct DesignArgs {
     /// Discretization for the sampled-loop check.
     #[arg(long, value_enum, default_value_t = MethodArg::Tustin)]
     pub discretization: MethodArg,
+    /// Effective mass of the arm at the contact along the axis for the sampled-loop check
+    /// [kg], 1e-3 to 1e9 (default: the paper arm's, from the built-in scenario's controller
+    /// model at its task start: 6.9 kg along z, 4.42 kg along y).
+    #[arg(long, value_name = "kg", allow_negative_numbers = true)]
+    pub m_eff: Option<f64>,
+    /// Cycles of torque delay for the sampled-loop check (default 1: a timer tick against a
+    /// free-running plant, the scenario files' timing; 0 for lockstep or tick = state).
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pub torque_delay: usize,
+    /// Cycles of sensor delay for the sampled-loop check.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub sensor_delay: usize,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
 }
 
-/// Runs `tdyn design`; returns what to print on stdout.
-pub fn run(args: &DesignArgs) -> Result<String> {
+/// `Err` naming `flag` unless `v` is finite and in `[lo, hi]` (`zero_ok`: or exactly 0).
+fn check_range(flag: &str, v: f64, lo: f64, hi: f64, zero_ok: bool, what: &str) -> Result<()> {
+    if v.is_finite() && ((lo..=hi).contains(&v) || (zero_ok && v == 0.0)) {
+        return Ok(());
+    }
+    Err(BadInput(format!(
+        "{flag} {v:?}: out of range: give {what} from {}{lo:e} to {hi:e}",
+        if zero_ok { "0 or " } else { "" }
+    ))
+    .into())
+}
+
+/// Refuses extreme or non-finite numbers before any mathematics runs (they used to make
+/// the eigenvalue iteration spin): each message names the option.
+fn check_numbers(args: &DesignArgs) -> Result<()> {
+    check_range(
+        "--kp",
+        args.kp,
+        1e-6,
+        1e12,
+        false,
+        "Kp [1/s^2] (free motion needs Kp > 0)",
+    )?;
+    check_range(
+        "--kv",
+        args.kv,
+        1e-6,
+        1e12,
+        false,
+        "Kv [1/s] (free motion needs Kv > 0)",
+    )?;
+    // K_E = 0 passes on to the design, which explains why it cannot work.
+    check_range("--ke", args.ke, 1e-6, 1e12, true, "K_E [N/m]")?;
+    check_range("--ce", args.ce, 1e-6, 1e9, true, "C_E [N s/m]")?;
+    check_range("--me", args.me, 1e-6, 1e6, true, "M_E [kg]")?;
+    check_range(
+        "--period-s",
+        args.period_s,
+        1e-6,
+        1.0,
+        false,
+        "a period [s]",
+    )?;
+    if let Some(m) = args.m_eff {
+        check_range("--m-eff", m, 1e-3, 1e9, false, "an effective mass [kg]")?;
+    }
+    for (flag, d) in [
+        ("--torque-delay", args.torque_delay),
+        ("--sensor-delay", args.sensor_delay),
+    ] {
+        if d > MAX_DELAY_CYCLES {
+            return Err(BadInput(format!(
+                "{flag} {d}: out of range: give 0 to {MAX_DELAY_CYCLES} cycles"
+            ))
+            .into());
+        }
+    }
+    for (flag, v) in [("--k", args.k), ("--m", args.m)] {
+        if v > MAX_FILTER_ORDER {
+            return Err(BadInput(format!(
+                "{flag} {v}: out of range: the controller realizes H up to order \
+                 {MAX_FILTER_ORDER}"
+            ))
+            .into());
+        }
+    }
+    Ok(())
+}
+
+/// Runs `tdyn design`; returns what to print on stdout. `stop` is the ctrl-c flag (the
+/// sampled check's stiffness searches check it).
+pub fn run(args: &DesignArgs, stop: &AtomicBool) -> Result<String> {
     if !PLANAR2_AXES.contains(&args.axis.as_str()) {
         return Err(BadInput(format!(
             "--axis {}: the planar arm has axes {}",
@@ -101,7 +184,17 @@ pub fn run(args: &DesignArgs) -> Result<String> {
         ))
         .into());
     }
+    check_numbers(args)?;
     let roots = parse_roots(&args.roots).map_err(|e| BadInput(format!("--roots: {e}")))?;
+    if let Some(r) = roots
+        .iter()
+        .find(|r| !(r.re.abs() <= 1e9 && r.im.abs() <= 1e9))
+    {
+        return Err(BadInput(format!(
+            "--roots: root {r} is out of range: give roots within 1e9 rad/s of the origin"
+        ))
+        .into());
+    }
     let mode = match args.mode {
         ModeArg::Force => DesignMode::Force,
         ModeArg::Position => DesignMode::Position,
@@ -122,7 +215,7 @@ pub fn run(args: &DesignArgs) -> Result<String> {
     };
     let d = design(&req).map_err(|e| BadInput(format!("design refused: {e}")))?;
     let snippet = toml_snippet(args, &req, &d);
-    let sampled = sampled_check(args, &req, &d);
+    let sampled = sampled_check(args, &req, &d, stop)?;
     if args.json {
         let mut v = serde_json::to_value(&d)?;
         if let Some(o) = v.as_object_mut() {
@@ -213,47 +306,92 @@ struct Sampled {
     json: serde_json::Value,
 }
 
-/// The designed loop at the real rate: the design places continuous roots; sampling with one
-/// sample of delay can still destabilize it, so say so here rather than at run time.
-fn sampled_check(args: &DesignArgs, req: &DesignRequest, d: &Design) -> Sampled {
+/// The designed loop at the real rate, as it runs (the arm's contact mode on `m_eff`, the
+/// held `J^T f_s`, the torque delay): the design places continuous roots; sampling with a
+/// delay can still destabilize it, so say so here rather than at run time.
+fn sampled_check(
+    args: &DesignArgs,
+    req: &DesignRequest,
+    d: &Design,
+    stop: &AtomicBool,
+) -> Result<Sampled> {
     let method = match args.discretization {
         MethodArg::Tustin => Discretization::Tustin,
         MethodArg::Zoh => Discretization::Zoh,
     };
+    let m_eff = match args.m_eff {
+        Some(m) => m,
+        None => {
+            let axis = PLANAR2_AXES
+                .iter()
+                .position(|a| *a == args.axis)
+                .unwrap_or(1);
+            paper_contact_mass_kg()?[axis]
+        }
+    };
     let axis = AxisSpec::new(req.kp, req.kv, &d.num, &d.den);
-    match analyze_axis(&axis, &req.env, args.period_s, method) {
-        Ok(r) => Sampled {
-            text: format!(
-                "sampled at {} Hz ({}, one sample of delay): {} (largest |z| = {}); \
-                 max stable K_E sampled: {}",
-                num(1.0 / args.period_s),
-                method_name(method),
-                if r.stable_discrete {
-                    "stable"
-                } else {
-                    "UNSTABLE: do not run this design at this rate"
-                },
-                num(r.discrete_spectral_radius),
-                r.max_stable_ke_discrete
-                    .map_or("unbounded".to_string(), |k| format!("{} N/m", num(k)))
-            ),
-            json: json!({
-                "period_s": args.period_s,
-                "discretization": method,
-                "stable_discrete": r.stable_discrete,
-                "discrete_spectral_radius": r.discrete_spectral_radius,
-                "max_stable_ke_discrete": r.max_stable_ke_discrete,
-            }),
-        },
-        Err(e) => Sampled {
-            text: format!(
-                "sampled at {} Hz ({}): not analysed: {e}",
-                num(1.0 / args.period_s),
-                method_name(method)
-            ),
-            json: json!({ "error": e.to_string() }),
-        },
-    }
+    let lp = SampledLoop::new(args.period_s, method, m_eff)
+        .with_delays(args.torque_delay, args.sensor_delay);
+    let r = match analyze_axis_sampled(&axis, &req.env, &lp, &[0, 1, 2], Some(stop)) {
+        Ok(r) => r,
+        Err(AnalysisError::Cancelled) => {
+            return Err(anyhow::anyhow!("tdyn design: {}", AnalysisError::Cancelled));
+        }
+        Err(e) => {
+            return Ok(Sampled {
+                text: format!(
+                    "sampled at {} Hz ({}): not analysed: {e}",
+                    num(1.0 / args.period_s),
+                    method_name(method)
+                ),
+                json: json!({ "error": e.to_string() }),
+            });
+        }
+    };
+    let bound = |b: Option<f64>| b.map_or("unbounded".to_string(), |k| format!("{} N/m", num(k)));
+    let more = r
+        .max_stable_ke_by_extra_delay
+        .iter()
+        .skip(1)
+        .map(|b| {
+            format!(
+                "+{}: {}",
+                b.extra_torque_delay_cycles,
+                bound(b.max_stable_ke)
+            )
+        })
+        .collect::<Vec<_>>()
+        .join(", ");
+    Ok(Sampled {
+        text: format!(
+            "sampled at {} Hz ({}, m_eff = {} kg, torque delay {}, sensor delay {}): {} \
+             (largest |z| = {}); max stable K_E sampled: {} (cycles of torque delay more: {more})",
+            num(1.0 / args.period_s),
+            method_name(method),
+            num(m_eff),
+            args.torque_delay,
+            args.sensor_delay,
+            if r.stable_discrete {
+                "stable"
+            } else {
+                "UNSTABLE: do not run this design at this rate"
+            },
+            num(r.discrete_spectral_radius),
+            bound(r.max_stable_ke_discrete),
+        ),
+        json: json!({
+            "period_s": args.period_s,
+            "discretization": method,
+            "stable_discrete": r.stable_discrete,
+            "discrete_spectral_radius": r.discrete_spectral_radius,
+            "max_stable_ke_discrete": r.max_stable_ke_discrete,
+            "m_eff_kg": m_eff,
+            "torque_delay_cycles": args.torque_delay,
+            "sensor_delay_cycles": args.sensor_delay,
+            "ke_search_max_n_per_m": r.ke_search_max_n_per_m,
+            "max_stable_ke_by_extra_delay": r.max_stable_ke_by_extra_delay,
+        }),
+    })
 }
 
 fn method_name(m: Discretization) -> &'static str {

@@ -1,5 +1,6 @@
 //! `tdyn`: the command a control engineer reaches for. Thin: parse arguments, call the
-//! subcommand, map the error to an exit code (2 for bad input, 1 otherwise).
+//! subcommand, map the error to an exit code (2 for bad input, 1 otherwise; `tdyn analyze`
+//! exits 3 for an unstable configuration).
 //!
 //! - `tdyn run`: controller and simulated plant side by side on a scenario ([`run`]).
 //! - `tdyn analyze` / `tdyn design`: stability analysis and pole placement of `H(s)`.
@@ -35,8 +36,9 @@ enum Cmd {
     /// print the result table and write run.csv, summary.json, force.png, trajectory.png.
     Run(run::RunArgs),
     /// Analyse every axis of a controller config against an environment (paper Secs. 3-4):
-    /// free and contact roots, sampled poles, tracking mode, sensitivities, the stiffest
-    /// stable environment; --json for one JSON object, --plots DIR for Bode and step PNGs.
+    /// free and contact roots, the sampled loop as it runs (effective mass, the timing's
+    /// delay), tracking mode, sensitivities, the stiffest stable environment; --json for one
+    /// JSON object, --plots DIR for Bode and step PNGs. Exits 3 when a loop is unstable.
     Analyze(analyze::AnalyzeArgs),
     /// Design a compensator H(s) by pole placement (paper Sec. 4, Eq. 16) for given gains,
     /// environment, tracking mode, orders and contact roots; prints the check and the
@@ -75,8 +77,17 @@ fn main() -> ExitCode {
                 d = outcome.out_dir.display()
             );
         }),
-        Cmd::Analyze(args) => analyze::run(&args).map(|text| print!("{text}")),
-        Cmd::Design(args) => design::run(&args).map(|text| print!("{text}")),
+        Cmd::Analyze(args) => match analyze::run(&args, &stop) {
+            Ok(out) => {
+                print!("{}", out.text);
+                if !out.stable {
+                    return ExitCode::from(analyze::EXIT_UNSTABLE);
+                }
+                Ok(())
+            }
+            Err(e) => Err(e),
+        },
+        Cmd::Design(args) => design::run(&args, &stop).map(|text| print!("{text}")),
         Cmd::Bench(args) => {
             let stop = stop.clone();
             bench::run(&args, &mut |req: &bench::LoopRequest| {

@@ -129,7 +129,13 @@ fn analyze_paper_reports_eq19_roots_force_tracking_and_stable() {
     assert_eq!(z["stable_continuous"], true);
     assert_eq!(z["stable_discrete"], true);
     let poles = pairs(&z["discrete_poles"]);
-    assert_eq!(poles.len(), 4, "2 plant + order 2 of H");
+    // The paper scenario's timing (real-time plant, timer tick) is assumed to cost a cycle.
+    assert_eq!(v["timing"]["torque_delay_cycles"], 1);
+    assert_eq!(
+        poles.len(),
+        5,
+        "2 contact mode + order 2 of H + 1 cycle of torque delay"
+    );
     for p in &poles {
         assert!(p.norm() < 1.0, "pole {p} outside the unit circle");
     }
@@ -216,8 +222,10 @@ fn analyze_paper_text_names_roots_tracking_and_verdict() {
 }
 
 #[test]
-fn analyze_stiff_environment_is_unstable_sampled_but_exits_0() {
-    let v = tdyn_json(&["analyze", "--ke", "1e8", "--json"]);
+fn analyze_stiff_environment_is_unstable_sampled_and_exits_3() {
+    let out = tdyn(&["analyze", "--ke", "1e8", "--json"]);
+    assert_eq!(out.code, 3, "{}", out.stderr);
+    let v: Value = serde_json::from_str(&out.stdout).expect("still one JSON object");
     let z = &v["axes"]["z"];
     assert_eq!(z["stable_discrete"], false);
     assert_eq!(z["stable_continuous"], true);
@@ -226,8 +234,9 @@ fn analyze_stiff_environment_is_unstable_sampled_but_exits_0() {
     let bound = z["max_stable_ke_discrete"].as_f64().unwrap();
     assert!(bound > 1e6 && bound < 1e8, "{bound}");
     let out = tdyn(&["analyze", "--ke", "1e8"]);
-    assert_eq!(out.code, 0, "{}", out.stderr);
+    assert_eq!(out.code, 3, "{}", out.stderr);
     assert!(out.stdout.contains("verdict: UNSTABLE"), "{}", out.stdout);
+    assert!(out.stdout.contains("exit code 3"), "{}", out.stdout);
     assert!(
         out.stdout.contains("inside unit circle: NO"),
         "{}",
@@ -718,10 +727,245 @@ fn design_refuses_singular_equations() {
 
 #[test]
 fn design_refuses_bad_numbers_and_names() {
-    assert_refused(&[("--ke", "-1e6")], "K_E = -1000000 is not allowed");
+    assert_refused(&[("--ke", "-1e6")], "--ke -1000000.0: out of range");
     assert_refused(
         &[("--roots", "-20,-20,-80+240j,abc")],
         "cannot read root \"abc\"",
     );
     assert_refused(&[("--axis", "x")], "the planar arm has axes y and z");
+}
+
+// ---------------------------------------------------------------------------------------
+// the loop as it runs: effective mass, the timing's delay, exit codes, bad numbers
+
+/// A copy of the paper scenario with `edits` applied (each must apply), written to `dir`.
+fn scenario_with(dir: &std::path::Path, name: &str, edits: &[(&str, &str)]) -> PathBuf {
+    let mut text = paper_text();
+    for (old, new) in edits {
+        assert!(
+            text.contains(old),
+            "fixture: {old:?} not in the paper scenario"
+        );
+        text = text.replacen(old, new, 1);
+    }
+    let path = dir.join(name);
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn bounds_by_delay(z: &Value) -> Vec<(u64, f64)> {
+    z["max_stable_ke_by_extra_delay"]
+        .as_array()
+        .expect("bound table")
+        .iter()
+        .map(|b| {
+            (
+                b["torque_delay_cycles"].as_u64().unwrap(),
+                b["max_stable_ke"].as_f64().unwrap(),
+            )
+        })
+        .collect()
+}
+
+/// The verdict assumes the delay the timing produces and says why: 1 cycle for the paper's
+/// timer tick against a real-time plant, 0 for lockstep or tick = state, plus the plant's
+/// study option; the effective mass is the controller model's at the task's start.
+#[test]
+fn analyze_assumes_the_timings_delay_and_the_arms_effective_mass() {
+    let v = tdyn_json(&["analyze", "--json"]);
+    let t = &v["timing"];
+    assert_eq!(
+        (t["plant_clock"].as_str(), t["tick"].as_str()),
+        (Some("realtime"), Some("timer"))
+    );
+    assert_eq!(t["timing_delay_cycles"], 1);
+    assert!(t["reason"].as_str().unwrap().contains("phase"), "{t}");
+    assert_eq!(v["contact_pose_m"][0], 2.05);
+    let z = &v["axes"]["z"];
+    let m = z["m_eff_kg"].as_f64().unwrap();
+    assert!((m - 6.900511176195853).abs() < 1e-9, "m_eff {m}");
+    assert_eq!(z["sampled_model"], "contact_mode");
+    assert_eq!(z["environment_along_axis"], true);
+    assert_eq!(v["axes"]["y"]["environment_along_axis"], false);
+    // Bounds for torque delay 1, 2, 3 (issue 7: stable at 1.8e7 but not 3e7 with one cycle).
+    let b = bounds_by_delay(z);
+    assert_eq!(b.iter().map(|x| x.0).collect::<Vec<_>>(), [1, 2, 3]);
+    assert!((1.8e7..3e7).contains(&b[0].1), "{b:?}");
+    assert!(b[0].1 > b[1].1 && b[1].1 > b[2].1 && b[2].1 > 1e6, "{b:?}");
+    assert_eq!(z["max_stable_ke_discrete"].as_f64(), Some(b[0].1));
+
+    // Lockstep and tick = state: no delay; the bound is the thin band below phase = pi.
+    for flags in [&["--plant-clock", "lockstep"][..], &["--tick", "state"][..]] {
+        let v = tdyn_json(&[&["analyze", "--json"][..], flags].concat());
+        assert_eq!(v["timing"]["torque_delay_cycles"], 0, "{flags:?}");
+        let b = bounds_by_delay(&v["axes"]["z"]);
+        assert_eq!(b[0].0, 0);
+        assert!((6.5e7..6.81e7).contains(&b[0].1), "{flags:?}: {b:?}");
+    }
+
+    // The plant's study options from the scenario, and the flags over them.
+    let dir = temp_dir("timing");
+    let path = scenario_with(
+        &dir,
+        "delayed.toml",
+        &[
+            ("clock = \"realtime\"", "clock = \"lockstep\""),
+            (
+                "[plant.arm]",
+                "torque_delay_cycles = 2\nsensor_delay_cycles = 1\n\n[plant.arm]",
+            ),
+        ],
+    );
+    let p = path.to_str().unwrap();
+    let v = tdyn_json(&["analyze", "--scenario", p, "--json"]);
+    let t = &v["timing"];
+    assert_eq!(t["timing_delay_cycles"], 0);
+    assert_eq!(t["torque_delay_cycles"], 2);
+    assert_eq!(t["sensor_delay_cycles"], 1);
+    assert!(
+        t["source"]
+            .as_str()
+            .unwrap()
+            .contains("plant.torque_delay_cycles"),
+        "{t}"
+    );
+    let v = tdyn_json(&[
+        "analyze",
+        "--scenario",
+        p,
+        "--torque-delay",
+        "0",
+        "--sensor-delay",
+        "0",
+        "--json",
+    ]);
+    assert_eq!(v["timing"]["torque_delay_cycles"], 0);
+    assert_eq!(v["timing"]["sensor_delay_cycles"], 0);
+    let text = tdyn(&["analyze", "--scenario", p]).stdout;
+    assert!(
+        text.contains("delay assumed: torque 2 cycles, sensor 1 cycle"),
+        "{text}"
+    );
+    assert!(text.contains("m_eff = 6.90051 kg"), "{text}");
+}
+
+#[test]
+fn analyze_help_documents_exit_code_3() {
+    let out = tdyn(&["analyze", "--help"]);
+    assert_eq!(out.code, 0);
+    assert!(
+        out.stdout.contains("3 a loop is unstable"),
+        "{}",
+        out.stdout
+    );
+    assert!(out.stdout.contains("--torque-delay"), "{}", out.stdout);
+}
+
+/// Extreme or non-finite numbers are refused at once with exit 2 and the option's or key's
+/// name (they used to spin the eigenvalue iteration forever).
+#[test]
+fn analyze_and_design_refuse_extreme_numbers_naming_them() {
+    for (args, needle) in [
+        (&["--ke", "1e300"][..], "--ke 1e300"),
+        (&["--ke", "nan"][..], "--ke NaN"),
+        (&["--ke", "inf"][..], "--ke inf"),
+        (&["--ce", "1e30"][..], "--ce 1e30"),
+        (&["--me", "-1"][..], "--me -1.0"),
+        (&["--ce", "1e-300"][..], "--ce 1e-300"),
+        (&["--torque-delay", "17"][..], "--torque-delay = 17"),
+        (
+            &["--sensor-delay", "1000000"][..],
+            "--sensor-delay = 1000000",
+        ),
+    ] {
+        let out = tdyn(&[&["analyze"][..], args].concat());
+        assert_eq!(out.code, 2, "{args:?}: {}{}", out.stdout, out.stderr);
+        assert!(out.stderr.contains(needle), "{args:?}: {}", out.stderr);
+    }
+    let dir = temp_dir("extreme");
+    for (old, new, needle) in [
+        (
+            "kp_per_s2 = 400.0\nkv_per_s = 40.0\nh_num = [0.0640",
+            "kp_per_s2 = 1e300\nkv_per_s = 40.0\nh_num = [0.0640",
+            "Kp = 1e300",
+        ),
+        (
+            "kp_per_s2 = 400.0\nkv_per_s = 40.0\nh_num = [0.0640",
+            "kp_per_s2 = 1e-300\nkv_per_s = 40.0\nh_num = [0.0640",
+            "controller.axes.z",
+        ),
+        (
+            "period_s = 0.001            # 1 kHz",
+            "period_s = 1e-300",
+            "period_s = 1e-300",
+        ),
+        (
+            "stiffness_n_per_m = 1.0e6   # K_E",
+            "stiffness_n_per_m = 1.0e300   # K_E",
+            "plant.environment.stiffness_n_per_m = 1e300",
+        ),
+        (
+            "[plant.arm]",
+            "torque_delay_cycles = 99\n[plant.arm]",
+            "plant.torque_delay_cycles = 99",
+        ),
+    ] {
+        let path = scenario_with(&dir, "x.toml", &[(old, new)]);
+        let out = tdyn(&["analyze", "--config", path.to_str().unwrap()]);
+        let stable_or_refused = out.code == 2 && out.stderr.contains(needle);
+        // A tiny Kp is a valid (if useless) gain: then the answer must still come back.
+        let answered = needle == "controller.axes.z" && (out.code == 0 || out.code == 3);
+        assert!(
+            stable_or_refused || answered,
+            "{new}: {}{}",
+            out.stdout,
+            out.stderr
+        );
+    }
+    for (changes, needle) in [
+        (&[("--kp", "1e-300")][..], "--kp 1e-300"),
+        (&[("--kp", "1e300")][..], "--kp 1e300"),
+        (&[("--kv", "nan")][..], "--kv NaN"),
+        (&[("--ke", "1e300")][..], "--ke 1e300"),
+        (&[("--me", "inf")][..], "--me inf"),
+        (&[("--period-s", "1e-300")][..], "--period-s 1e-300"),
+        (&[("--period-s", "nan")][..], "--period-s NaN"),
+        (&[("--m-eff", "-3")][..], "--m-eff -3.0"),
+        (&[("--torque-delay", "40")][..], "--torque-delay 40"),
+        (&[("--k", "13")][..], "--k 13"),
+        (
+            &[("--roots", "-1e200,-20,-80+240j,-80-240j")][..],
+            "out of range",
+        ),
+    ] {
+        assert_refused(changes, needle);
+    }
+}
+
+/// `tdyn design` checks the designed loop as it runs: the paper arm's effective mass by
+/// default, one cycle of torque delay by default, bounds for one and two cycles more.
+#[test]
+fn design_checks_the_sampled_loop_with_m_eff_and_delay() {
+    let v = tdyn_json(&[&PAPER_DESIGN[..], &["--json"]].concat());
+    let s = &v["sampled"];
+    assert!(
+        (s["m_eff_kg"].as_f64().unwrap() - 6.900511176195853).abs() < 1e-9,
+        "{s}"
+    );
+    assert_eq!(s["torque_delay_cycles"], 1);
+    let k1 = s["max_stable_ke_discrete"].as_f64().unwrap();
+    assert!((1.8e7..3e7).contains(&k1), "{s}");
+    let v0 = tdyn_json(&[&PAPER_DESIGN[..], &["--torque-delay", "0", "--json"]].concat());
+    let k0 = v0["sampled"]["max_stable_ke_discrete"].as_f64().unwrap();
+    assert!(k0 > 3.0 * k1, "no delay {k0} vs one cycle {k1}");
+    let heavy = tdyn_json(&[&PAPER_DESIGN[..], &["--m-eff", "1e6", "--json"]].concat());
+    // A very heavy arm is the rigid-arm limit: the held J^T f_s cancels the contact force.
+    let kh = heavy["sampled"]["max_stable_ke_discrete"].as_f64().unwrap();
+    assert!(kh < k1, "heavy arm {kh} vs 6.9 kg {k1}");
+    let out = tdyn(&PAPER_DESIGN);
+    assert!(
+        out.stdout.contains("m_eff = 6.90051 kg, torque delay 1"),
+        "{}",
+        out.stdout
+    );
 }
