@@ -378,7 +378,9 @@ fn scan_points(start: f64, search_max: f64, lp: &SampledLoop) -> Vec<f64> {
         }
     }
     k.retain(|&x| x > start && x < search_max);
-    k.push(search_max);
+    if search_max > start {
+        k.push(search_max);
+    }
     k.sort_by(f64::total_cmp);
     k.dedup();
     k
