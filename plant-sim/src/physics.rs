@@ -8,6 +8,7 @@
 //! - [`sim`]: [`Sim`], the plant state and its RK4 `step`.
 //! - [`arm_sim`]: [`ArmSim`], any [`tdyn_model::Arm`] (a URDF arm) against a stiff plane
 //!   ([`PlaneConfig`], optionally with the surface profile), 6-axis wrench in world axes.
+//! - [`delay`]: [`DelayLine`], the fixed ring behind the torque and sensor delay study options.
 //!
 //! Sign convention (SPEC section 1): `f` is the force the tool exerts ON the environment, in
 //! task axes `[f_y, f_z]`; the environment pushes back with `-f`, so the arm obeys
@@ -20,12 +21,14 @@
 mod alloc_count;
 pub mod arm_sim;
 pub mod config;
+pub mod delay;
 pub mod environment;
 pub mod sensor;
 pub mod sim;
 
 pub use arm_sim::{ArmRates, ArmSim, ArmSimConfig, Plane, PlaneConfig, ProfileConfig};
 pub use config::{MAX_OMEGA_STEP, SimConfig, StartConfig};
+pub use delay::DelayLine;
 pub use environment::EnvironmentConfig;
 pub use sensor::{ForceSensor, SensorConfig};
 pub use sim::{PlantRates, Sim};
