@@ -1,14 +1,17 @@
 //! `tdyn`: the command a control engineer reaches for. Thin: parse arguments, call the
-//! subcommand, map the error to an exit code (2 for bad input, 1 otherwise).
+//! subcommand, map the error to an exit code.
 //!
 //! - `tdyn run`: controller and simulated plant side by side on a scenario ([`run`]).
 //! - `tdyn analyze` / `tdyn design`: stability analysis and pole placement of `H(s)`.
-//! - `tdyn bench`: loop latency next to cyclictest, and the transport alone ([`bench`]).
+//! - `tdyn bench`: loop latency next to cyclictest, and the transport alone (`tdyn-bench`).
 //! - `tdyn status`: the latest controller and plant status of a running robot.
+//!
+//! Exit codes: 0 done; 1 a failure of tdyn itself or of something it runs; 2 bad input (a
+//! flag, a scenario, an output folder); `tdyn run` passes the controller's 3 (no plant),
+//! 4 (bus or peer error) and 5 (the run ended in safe mode) through; 130 stopped by ctrl-c
+//! before there was a result.
 
 mod analyze;
-mod bench;
-mod bench_loop;
 mod design;
 mod plots;
 mod report;
@@ -19,6 +22,9 @@ mod status;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
+
+pub use tdyn_launch::BadInput;
+use tdyn_launch::{INTERRUPTED_EXIT_CODE, Interrupted};
 
 /// tdyn: position/force control of robot arms with high-order target dynamics, over
 /// iceoryx2. Run the paper's scenario, design and check compensators, benchmark the loop.
@@ -33,6 +39,8 @@ struct Cli {
 enum Cmd {
     /// Start plant-sim and controller as two processes on a scenario, show progress, then
     /// print the result table and write run.csv, summary.json, force.png, trajectory.png.
+    /// Exit codes: 0 done, 2 bad input, 3 no plant, 4 bus or peer error, 5 the run ended in
+    /// safe mode, 1 anything else.
     Run(run::RunArgs),
     /// Analyse every axis of a controller config against an environment (paper Secs. 3-4):
     /// free and contact roots, sampled poles, tracking mode, sensitivities, the stiffest
@@ -42,30 +50,44 @@ enum Cmd {
     /// environment, tracking mode, orders and contact roots; prints the check and the
     /// [controller.axes.<name>] TOML snippet (--json for machines).
     Design(design::DesignArgs),
-    /// Loop latency and jitter of the real 1 kHz loop next to cyclictest, the transport
-    /// alone (iceoryx2 vs Unix socket vs UDP), machine facts; optionally under stress-ng load.
-    Bench(bench::BenchArgs),
+    /// Loop latency and jitter of the real 1 kHz loop next to cyclictest (alternating in
+    /// slices), the transport alone (iceoryx2 vs Unix socket vs UDP), machine facts;
+    /// optionally under stress-ng load.
+    Bench(tdyn_bench::BenchArgs),
     /// Internal: the echo side of `tdyn bench`'s transport round trips.
-    #[command(name = bench::ECHO_SUBCOMMAND, hide = true)]
-    BenchEcho(bench::EchoArgs),
+    #[command(name = tdyn_bench::ECHO_SUBCOMMAND, hide = true)]
+    BenchEcho(tdyn_bench::EchoArgs),
     /// Print the latest controller and plant status of a running robot (--watch to follow).
     Status(status::StatusArgs),
 }
 
-/// Input the user must fix (exit code 2).
-#[derive(Debug, thiserror::Error)]
-#[error("{0}")]
-pub struct BadInput(pub String);
+/// The exit code of an error: bad input 2, a failed run its own code, ctrl-c 130, else 1.
+fn exit_code(e: &anyhow::Error) -> u8 {
+    if e.downcast_ref::<BadInput>().is_some() {
+        2
+    } else if let Some(f) = e.downcast_ref::<run::RunFailed>() {
+        f.code
+    } else if e.downcast_ref::<Interrupted>().is_some() {
+        INTERRUPTED_EXIT_CODE
+    } else {
+        1
+    }
+}
 
 fn main() -> ExitCode {
     tdyn_rt::process::init_logging();
     let cli = Cli::parse();
-    let stop = match tdyn_rt::process::stop_flag() {
-        Ok(s) => s,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(1);
-        }
+    // Only the commands that poll the ctrl-c flag install its handler; the others keep the
+    // default SIGINT action and end at once.
+    let stop = match &cli.command {
+        Cmd::Run(_) | Cmd::Bench(_) | Cmd::Status(_) => match tdyn_rt::process::stop_flag() {
+            Ok(s) => s,
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::from(1);
+            }
+        },
+        _ => Default::default(),
     };
     let result = match cli.command {
         Cmd::Run(args) => run::run(&args, stop).map(|outcome| {
@@ -74,27 +96,29 @@ fn main() -> ExitCode {
                 "  files: {d}/run.csv, {d}/summary.json, {d}/force.png, {d}/trajectory.png",
                 d = outcome.out_dir.display()
             );
+            let (lines, code) = run::ending(&outcome);
+            for l in lines {
+                println!("{l}");
+            }
+            code
         }),
-        Cmd::Analyze(args) => analyze::run(&args).map(|text| print!("{text}")),
-        Cmd::Design(args) => design::run(&args).map(|text| print!("{text}")),
-        Cmd::Bench(args) => {
-            let stop = stop.clone();
-            bench::run(&args, &mut |req: &bench::LoopRequest| {
-                bench_loop::run_real_loop(req, stop.clone())
-            })
-        }
-        Cmd::BenchEcho(args) => bench::echo_main(args),
-        Cmd::Status(args) => status::run(&args, &stop),
+        Cmd::Analyze(args) => analyze::run(&args).map(|text| {
+            print!("{text}");
+            0
+        }),
+        Cmd::Design(args) => design::run(&args).map(|text| {
+            print!("{text}");
+            0
+        }),
+        Cmd::Bench(args) => tdyn_bench::run(&args, stop).map(|()| 0),
+        Cmd::BenchEcho(args) => tdyn_bench::echo_main(args).map(|()| 0),
+        Cmd::Status(args) => status::run(&args, &stop).map(|()| 0),
     };
     match result {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(code) => ExitCode::from(code),
         Err(e) => {
             eprintln!("error: {e:#}");
-            if e.downcast_ref::<BadInput>().is_some() {
-                ExitCode::from(2)
-            } else {
-                ExitCode::from(1)
-            }
+            ExitCode::from(exit_code(&e))
         }
     }
 }

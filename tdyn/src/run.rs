@@ -1,17 +1,30 @@
-//! `tdyn run`: the controller and the simulated plant as two OS processes over iceoryx2, a
-//! progress line while they run, then the result table and the output files.
+//! `tdyn run`: the controller and the simulated plant as two OS processes over iceoryx2
+//! ([`tdyn_launch::Pair`]), a progress line while they run, then the result table and the
+//! output files.
+//!
+//! Nothing is created before every input is checked. The outputs are written into a
+//! temporary folder next to the target and swapped into place whole when the run has a
+//! result ([`tdyn_launch::Staging`]); a failed run leaves the previous results as they were,
+//! and a second run on the same folder is refused while the first holds it.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::Args;
+use tdyn_controller::safety::SafeReason;
 use tdyn_controller::{RunRecord, Tick, Validated};
+use tdyn_launch::exit::{describe_plant, plant_code};
+use tdyn_launch::staging::{StagingError, check_target};
+use tdyn_launch::{
+    BadInput, Binaries, ChildOutput, ControllerExit, Interrupted, Pair, PairExit, PairSpec,
+    ProcessEnd, Staging,
+};
 use tdyn_plant_sim::bridge::PlantSummary;
 use tdyn_plant_sim::config::{Clock, ValidatedPlant};
+use tdyn_protocol::names::NameError;
 use tdyn_protocol::{Bus, BusConfig, ControllerMode, ControllerStatus};
 
 use crate::report::{self, Phases, Summary};
@@ -23,7 +36,8 @@ pub struct RunArgs {
     /// Scenario file (default: the paper scenario, built in).
     #[arg(long)]
     pub scenario: Option<PathBuf>,
-    /// Output folder (default: out/<scenario name>/).
+    /// Output folder (default: out/<scenario name>/). Replaced whole when the run has a
+    /// result; it may only hold files of an earlier run.
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Plant clock: "realtime" (1 kHz wall clock) or "lockstep" (as fast as the loop allows,
@@ -39,10 +53,18 @@ pub struct RunArgs {
     /// Print no progress line.
     #[arg(long)]
     pub quiet: bool,
-    /// iceoryx2 root for both processes (set by `tdyn bench`; default `$TDYN_IOX_ROOT`).
-    #[arg(skip)]
-    pub iox_root: Option<String>,
 }
+
+/// The files a run writes into its output folder: the only ones a later run may replace.
+pub const OUTPUT_FILES: &[&str] = &[
+    "run.csv",
+    "summary.json",
+    "force.png",
+    "trajectory.png",
+    "scenario.toml",
+    "record.bin",
+    "plant.bin",
+];
 
 /// What a finished run produced.
 #[derive(Debug)]
@@ -51,53 +73,74 @@ pub struct RunOutcome {
     pub out_dir: PathBuf,
     /// The summary written to summary.json.
     pub summary: Summary,
+    /// How the controller and the plant ended.
+    pub exit: PairExit,
 }
 
-/// Finds a sibling executable (`controller`, `plant-sim`) next to this one, or in
-/// `$TDYN_BIN_DIR`.
-pub fn sibling_binary(name: &str) -> Result<PathBuf> {
-    let dir = match std::env::var_os("TDYN_BIN_DIR") {
-        Some(d) => PathBuf::from(d),
-        None => std::env::current_exe()?
-            .parent()
-            .map(Path::to_path_buf)
-            .context("no folder for the tdyn executable")?,
-    };
-    let path = dir.join(name);
-    if !path.exists() {
-        bail!(
-            "{} not found: build all binaries first (cargo build --release) or set TDYN_BIN_DIR to the folder holding controller and plant-sim",
-            path.display()
-        );
-    }
-    Ok(path)
+/// The run failed after it started: no results were written (the output folder is as it
+/// was), and `tdyn run` exits with `code`.
+#[derive(Debug, thiserror::Error)]
+#[error("{message}")]
+pub struct RunFailed {
+    /// The exit code of `tdyn run`.
+    pub code: u8,
+    /// What happened and what to do.
+    pub message: String,
 }
 
-fn kill_gently(child: &mut Child, name: &str, grace: Duration) {
-    if let Ok(Some(_)) = child.try_wait() {
-        return;
-    }
-    // SAFETY: kill(2) on our own child's pid.
-    unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGINT) };
-    let t0 = Instant::now();
-    while t0.elapsed() < grace {
-        if let Ok(Some(_)) = child.try_wait() {
-            return;
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    tracing::warn!("{name} did not stop within {grace:?} of SIGINT: killing it");
-    let _ = child.kill();
-    let _ = child.wait();
+/// Everything checked before anything is created.
+struct Plan {
+    text: String,
+    ctrl: Validated,
+    plant: ValidatedPlant,
+    clock: Clock,
+    tick: Tick,
+    out_dir: PathBuf,
+    bus: BusConfig,
+    binaries: Binaries,
 }
 
-/// Runs a scenario end to end. `stop` is the ctrl-c flag.
-pub fn run(args: &RunArgs, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
+/// The default output folder `out/<scenario.name>`, if the name is a plain folder name.
+fn default_out_dir(name: &str) -> Result<PathBuf, BadInput> {
+    let plain = !name.is_empty()
+        && name.len() <= 64
+        && !name.starts_with('.')
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'));
+    if plain {
+        Ok(PathBuf::from("out").join(name))
+    } else {
+        Err(BadInput(format!(
+            "scenario.name {name:?} cannot name the default output folder out/<name>: use 1-64 letters, digits, '-', '_' or '.' (not starting with '.'), or pass --out DIR"
+        )))
+    }
+}
+
+fn bus_error(prefix_from_flag: bool, e: NameError) -> BadInput {
+    match e {
+        NameError::BadPrefix(_) if prefix_from_flag => BadInput(format!("--prefix: {e}")),
+        NameError::BadPrefix(_) => BadInput(format!("service prefix: {e}")),
+        NameError::BadRoot(_) => BadInput(format!("TDYN_IOX_ROOT: {e}")),
+    }
+}
+
+fn staging_error(out_flag: bool, e: StagingError) -> BadInput {
+    if out_flag {
+        BadInput(format!("--out: {e}"))
+    } else {
+        BadInput(format!(
+            "output folder (from scenario.name; pass --out to choose another): {e}"
+        ))
+    }
+}
+
+/// Checks every input: the scenario (both sides), the flags, the prefix, the output folder,
+/// the binaries. Creates nothing.
+fn plan(args: &RunArgs) -> Result<Plan> {
     let (file, text) = scenario::read(args.scenario.as_deref())?;
-    // Validate both sides before starting anything, so a bad file fails here, once.
-    let ctrl = Validated::from_text(&file, &text).map_err(|e| crate::BadInput(e.to_string()))?;
-    let plant =
-        ValidatedPlant::from_text(&file, &text).map_err(|e| crate::BadInput(e.to_string()))?;
+    let ctrl = Validated::from_text(&file, &text).map_err(|e| BadInput(e.to_string()))?;
+    let plant = ValidatedPlant::from_text(&file, &text).map_err(|e| BadInput(e.to_string()))?;
     let clock = args.plant_clock.unwrap_or(plant.raw.clock);
     let tick = match (args.tick, clock) {
         (Some(t), _) => t,
@@ -105,139 +148,175 @@ pub fn run(args: &RunArgs, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
         (None, Clock::Realtime) => ctrl.raw.tick,
     };
     if clock == Clock::Lockstep && tick == Tick::Timer {
-        bail!(
-            "--tick timer cannot run against a lockstep plant (the plant waits for each torque): use --tick state or --plant-clock realtime"
-        );
+        return Err(BadInput(
+            "--tick timer cannot run against a lockstep plant (the plant waits for each torque): use --tick state or --plant-clock realtime".into(),
+        )
+        .into());
     }
-    let out_dir = args
-        .out
-        .clone()
-        .unwrap_or_else(|| PathBuf::from("out").join(&ctrl.meta.name));
-    std::fs::create_dir_all(&out_dir)
-        .with_context(|| format!("cannot create {}", out_dir.display()))?;
-    let scenario_path = out_dir.join("scenario.toml");
-    std::fs::write(&scenario_path, &text)?;
-    let record_path = out_dir.join("record.bin");
-    let plant_path = out_dir.join("plant.bin");
-    let _ = std::fs::remove_file(&record_path);
-    let _ = std::fs::remove_file(&plant_path);
     let prefix = args
         .prefix
         .clone()
-        .unwrap_or_else(|| format!("tdyn-run-{}", std::process::id()));
-    let bus_cfg = match &args.iox_root {
-        Some(root) => BusConfig::with_root(&prefix, root)?,
-        None => BusConfig::new(&prefix)?,
+        .unwrap_or_else(|| run_prefix(std::process::id()));
+    let bus = BusConfig::new(&prefix).map_err(|e| bus_error(args.prefix.is_some(), e))?;
+    let out_dir = match &args.out {
+        Some(p) => p.clone(),
+        None => default_out_dir(&ctrl.meta.name)?,
     };
+    check_target(&out_dir, OUTPUT_FILES).map_err(|e| staging_error(args.out.is_some(), e))?;
+    let binaries = Binaries::locate()?;
+    Ok(Plan {
+        text,
+        ctrl,
+        plant,
+        clock,
+        tick,
+        out_dir,
+        bus,
+        binaries,
+    })
+}
 
-    let plant_bin = sibling_binary("plant-sim")?;
-    let ctrl_bin = sibling_binary("controller")?;
-    tracing::info!(
-        "scenario {:?} from {file}: plant clock {}, tick {}, prefix {prefix}, output {}",
-        ctrl.meta.name,
-        clock.name(),
-        tick.name(),
-        out_dir.display()
+/// The progress line.
+fn progress(s: &ControllerStatus, period_s: f64, total: u64, t0: Instant) {
+    eprint!(
+        "\r  t = {:5.2} s of {:.1} s  [{}]  misses {}  safe entries {}  wall {:.1} s   ",
+        s.cycles as f64 * period_s,
+        total as f64 * period_s,
+        ControllerMode::from_wire(s.mode).name(),
+        s.deadline_misses,
+        s.safe_entries,
+        t0.elapsed().as_secs_f64()
     );
-    let mut plant_cmd = Command::new(&plant_bin);
-    let mut ctrl_cmd = Command::new(&ctrl_bin);
-    if let Some(root) = &args.iox_root {
-        plant_cmd.env("TDYN_IOX_ROOT", root);
-        ctrl_cmd.env("TDYN_IOX_ROOT", root);
-    }
-    let mut plant_child = plant_cmd
-        .arg("--scenario")
-        .arg(&scenario_path)
-        .args(["--prefix", &prefix, "--clock", clock.name()])
-        .arg("--summary")
-        .arg(&plant_path)
-        .stdin(Stdio::null())
-        .spawn()
-        .with_context(|| format!("cannot start {}", plant_bin.display()))?;
-    let ctrl_child = ctrl_cmd
-        .arg("--scenario")
-        .arg(&scenario_path)
-        .args(["--prefix", &prefix, "--tick", tick.name()])
-        .arg("--record")
-        .arg(&record_path)
-        .stdin(Stdio::null())
-        .spawn();
-    let mut ctrl_child = match ctrl_child {
-        Ok(c) => c,
-        Err(e) => {
-            kill_gently(&mut plant_child, "plant-sim", Duration::from_secs(2));
-            return Err(e).with_context(|| format!("cannot start {}", ctrl_bin.display()));
-        }
-    };
+}
 
-    // Progress from controller_status, until the controller exits.
-    let monitor = Bus::open("tdyn-run", &bus_cfg).ok();
-    let status_sub = monitor
-        .as_ref()
-        .and_then(|b| b.subscriber::<ControllerStatus>().ok());
-    let total = ctrl.task_cycles();
-    let t0 = Instant::now();
-    let mut last_print = Instant::now();
-    let mut stop_sent = false;
-    let mut latest: Option<ControllerStatus> = None;
-    let ctrl_status = loop {
-        if let Some(st) = ctrl_child.try_wait()? {
-            break st;
+/// The exit code and message of a run that produced no result.
+fn failure(exit: &PairExit, detail: &str, out_dir: &Path) -> RunFailed {
+    let code = if exit.plant_failed_first {
+        match exit.plant {
+            ProcessEnd::Exited(c @ (plant_code::BAD_CONFIGURATION | plant_code::BUS)) => c as u8,
+            _ => 1,
         }
-        if stop.load(Ordering::Relaxed) && !stop_sent {
-            // ctrl-c: the terminal sent SIGINT to the whole group already; make sure.
-            eprintln!("\nstopping: asking controller and plant to shut down ...");
-            // SAFETY: kill(2) on our own child's pid.
-            unsafe { libc::kill(ctrl_child.id() as libc::pid_t, libc::SIGINT) };
-            stop_sent = true;
+    } else {
+        match exit.controller {
+            ControllerExit::BadConfiguration => 2,
+            ControllerExit::NoPlant => 3,
+            ControllerExit::BusOrPeer => 4,
+            ControllerExit::TaskIncomplete => 5,
+            _ => 1,
         }
-        if let Some(sub) = &status_sub
-            && let Ok(Some(s)) = sub.take_latest()
-        {
-            latest = Some(s);
-        }
-        if !args.quiet && last_print.elapsed() > Duration::from_millis(250) {
-            if let Some(s) = &latest {
-                eprint!(
-                    "\r  t = {:5.2} s of {:.1} s  [{}]  misses {}  safe entries {}  wall {:.1} s   ",
-                    s.cycles as f64 * ctrl.raw.period_s,
-                    total as f64 * ctrl.raw.period_s,
-                    ControllerMode::from_wire(s.mode).name(),
-                    s.deadline_misses,
-                    s.safe_entries,
-                    t0.elapsed().as_secs_f64()
-                );
-            }
-            last_print = Instant::now();
-        }
-        std::thread::sleep(Duration::from_millis(5));
     };
-    if !args.quiet {
+    let what = if exit.plant_failed_first {
+        format!(
+            "plant-sim ended before the controller reported anything (plant-sim {}), so the controller was stopped",
+            describe_plant(exit.plant)
+        )
+    } else {
+        format!("the run failed: {}", exit.describe())
+    };
+    RunFailed {
+        code,
+        message: format!(
+            "{what}{detail}; nothing was written, {} is as it was",
+            out_dir.display()
+        ),
+    }
+}
+
+/// Runs a scenario end to end. `stop` is the ctrl-c flag.
+pub fn run(args: &RunArgs, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
+    let plan = plan(args)?;
+    if stop.load(Ordering::Relaxed) {
+        return Err(Interrupted(
+            "stopped by ctrl-c before the run started; nothing written".into(),
+        )
+        .into());
+    }
+    clean_stale_run_prefixes();
+    let staging = Staging::claim(&plan.out_dir, OUTPUT_FILES)
+        .map_err(|e| staging_error(args.out.is_some(), e))?;
+    let dir = staging.dir().to_path_buf();
+    let scenario_path = dir.join("scenario.toml");
+    std::fs::write(&scenario_path, &plan.text)
+        .with_context(|| format!("cannot write {}", scenario_path.display()))?;
+    let record_path = dir.join("record.bin");
+    let plant_path = dir.join("plant.bin");
+    tracing::info!(
+        "scenario {:?}: plant clock {}, tick {}, prefix {}, output {}",
+        plan.ctrl.meta.name,
+        plan.clock.name(),
+        plan.tick.name(),
+        plan.bus.prefix,
+        plan.out_dir.display()
+    );
+    let spec = PairSpec {
+        binaries: plan.binaries.clone(),
+        scenario: scenario_path,
+        bus: plan.bus.clone(),
+        plant_clock: plan.clock,
+        tick: plan.tick,
+        record: Some(record_path.clone()),
+        plant_summary: Some(plant_path.clone()),
+        output: ChildOutput::Inherit,
+        stop_grace: Duration::from_secs(5),
+    };
+    let pair = Pair::start(&spec)?;
+    let total = plan.ctrl.task_cycles();
+    let period_s = plan.ctrl.raw.period_s;
+    let t0 = Instant::now();
+    let mut last_print: Option<Instant> = None;
+    let mut told_stop = false;
+    let quiet = args.quiet;
+    let exit = pair.supervise(&stop, &mut |s| {
+        if stop.load(Ordering::Relaxed) && !told_stop {
+            eprintln!("\nstopping: asking controller and plant to shut down ...");
+            told_stop = true;
+        }
+        if !quiet && last_print.is_none_or(|t| t.elapsed() > Duration::from_millis(250)) {
+            progress(s, period_s, total, t0);
+            last_print = Some(Instant::now());
+        }
+    });
+    if !quiet {
         eprintln!();
     }
-    kill_gently(&mut plant_child, "plant-sim", Duration::from_secs(5));
-    drop(status_sub);
-    drop(monitor);
-    if !ctrl_status.success() {
-        bail!("the controller failed ({ctrl_status}); its message is above");
+    // Only the fresh per-run prefix: a prefix the user gave may be shared with others.
+    if args.prefix.is_none() {
+        clean_prefix(&plan.bus);
     }
-    let record = RunRecord::read(&record_path).map_err(|e| anyhow::anyhow!("{e}"))?;
-    if record.rows.is_empty() {
-        bail!("the controller stopped before the first cycle: nothing to report");
+
+    let has_result = !exit.plant_failed_first
+        && matches!(
+            exit.controller,
+            ControllerExit::Done | ControllerExit::TaskIncomplete
+        );
+    if !has_result {
+        return Err(failure(&exit, "", &plan.out_dir).into());
     }
+    let record = match RunRecord::read(&record_path) {
+        Ok(r) if !r.rows.is_empty() => r,
+        Ok(_) => {
+            return Err(failure(
+                &exit,
+                ": the controller stopped before the first cycle",
+                &plan.out_dir,
+            )
+            .into());
+        }
+        Err(e) => return Err(failure(&exit, &format!(": no record ({e})"), &plan.out_dir).into()),
+    };
     let plant_summary: Option<PlantSummary> = std::fs::read(&plant_path).ok().and_then(|b| {
         bincode::serde::decode_from_slice(&b, bincode::config::standard())
             .ok()
             .map(|(s, _)| s)
     });
-    let env = &plant.sim.environment;
-    report::write_csv(&record, env, &out_dir.join("run.csv"))?;
-    let phases = phases_of(&ctrl);
+    let env = &plan.plant.sim.environment;
+    report::write_csv(&record, env, &dir.join("run.csv"))?;
+    let phases = phases_of(&plan.ctrl);
     let physics = report::physics_figures(&record, env, &phases);
     let sim_s = record.rows.len() as f64 * record.period_s;
     let summary = Summary {
         scenario: record.scenario.clone(),
-        plant_clock: clock.name().to_string(),
+        plant_clock: plan.clock.name().to_string(),
         tick: record.tick.clone(),
         physics,
         speed_vs_realtime: if record.summary.wall_s > 0.0 {
@@ -249,17 +328,80 @@ pub fn run(args: &RunArgs, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
         plant: plant_summary,
         rows: record.rows.len(),
     };
-    std::fs::write(
-        out_dir.join("summary.json"),
-        serde_json::to_string_pretty(&summary)?,
-    )?;
-    if let Err(e) = plots::force_plot(&record, &out_dir.join("force.png")) {
+    write_summary(&summary, &exit, &dir.join("summary.json"))?;
+    if let Err(e) = plots::force_plot(&record, &dir.join("force.png")) {
         tracing::warn!("force.png not written: {e}");
     }
-    if let Err(e) = plots::trajectory_plot(&record, env, &out_dir.join("trajectory.png")) {
+    if let Err(e) = plots::trajectory_plot(&record, env, &dir.join("trajectory.png")) {
         tracing::warn!("trajectory.png not written: {e}");
     }
-    Ok(RunOutcome { out_dir, summary })
+    let out_dir = staging
+        .commit()
+        .map_err(|e| anyhow::anyhow!("cannot put the results in place: {e}"))?;
+    Ok(RunOutcome {
+        out_dir,
+        summary,
+        exit,
+    })
+}
+
+/// `summary.json`: the summary, plus how both processes ended.
+fn write_summary(summary: &Summary, exit: &PairExit, path: &Path) -> Result<()> {
+    let mut v = serde_json::to_value(summary)?;
+    if let Some(obj) = v.as_object_mut() {
+        obj.insert(
+            "exit".into(),
+            serde_json::json!({
+                "controller": exit.controller,
+                "controller_code": exit.controller.code(),
+                "controller_meaning": exit.controller.describe(),
+                "plant": exit.plant,
+                "plant_meaning": describe_plant(exit.plant),
+                "stopped_by_request": exit.stop_requested,
+                "last_safe_reason": exit.last_status
+                    .and_then(|s| SafeReason::from_code(s.safe_reason))
+                    .map(SafeReason::describe),
+            }),
+        );
+    }
+    std::fs::write(path, serde_json::to_string_pretty(&v)?)
+        .with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// The lines `tdyn run` prints after the table about how the run ended, and its exit code.
+pub fn ending(outcome: &RunOutcome) -> (Vec<String>, u8) {
+    let exit = &outcome.exit;
+    let mut lines = Vec::new();
+    if exit.stop_requested {
+        lines.push(format!(
+            "  stopped on request (ctrl-c or SIGTERM): the outputs cover the {} cycles run before",
+            outcome.summary.rows
+        ));
+    }
+    if !exit.plant.success() || exit.plant_killed {
+        lines.push(format!(
+            "  note: plant-sim {}{}",
+            describe_plant(exit.plant),
+            if exit.plant_killed {
+                " (killed after the stop grace period)"
+            } else {
+                ""
+            }
+        ));
+    }
+    if exit.controller == ControllerExit::TaskIncomplete {
+        let reason = exit
+            .last_status
+            .and_then(|s| SafeReason::from_code(s.safe_reason))
+            .map_or(String::new(), |r| {
+                format!(" (last safe-mode reason: {})", r.describe())
+            });
+        lines.push(format!(
+            "  the run ended in safe mode: the task did not complete in run mode{reason}; controller exit 5"
+        ));
+        return (lines, 5);
+    }
+    (lines, 0)
 }
 
 /// Contact force and lift-off times of the scenario's task (for the figures).
@@ -288,5 +430,162 @@ fn phases_of(ctrl: &Validated) -> Phases {
         f_contact_n: sp0.f_n[1],
         liftoff_start_s: start,
         liftoff_end_s: end,
+    }
+}
+
+/// The fresh per-run prefix of the `tdyn run` with process id `pid`.
+fn run_prefix(pid: u32) -> String {
+    format!("tdyn-run-{pid}")
+}
+
+/// Removes what a fresh per-run prefix leaves once nobody uses it: the resources of its dead
+/// nodes (a child that had to be killed, or all of them when a `tdyn run` was killed), through
+/// iceoryx2's own dead-node cleanup, then the one `global_mgmt` file per prefix that iceoryx2
+/// leaves in `/dev/shm` even after a clean exit.
+fn clean_prefix(bus: &BusConfig) {
+    if let Ok(b) = Bus::open("tdyn-run-cleanup", bus) {
+        b.cleanup_dead_nodes();
+    }
+    let mark = bus.file_prefix();
+    if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+        for e in entries.flatten() {
+            if e.file_name().to_string_lossy().starts_with(&mark) {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+}
+
+/// Cleans the prefixes of earlier `tdyn run`s that were killed before they could
+/// (`iox2_tdyn-run-<pid>_` files in `/dev/shm` whose process is gone).
+fn clean_stale_run_prefixes() {
+    let Ok(entries) = std::fs::read_dir("/dev/shm") else {
+        return;
+    };
+    let mut dead: Vec<u32> = entries
+        .flatten()
+        .filter_map(|e| {
+            let name = e.file_name().to_string_lossy().to_string();
+            let (pid, _) = name.strip_prefix("iox2_tdyn-run-")?.split_once('_')?;
+            pid.parse::<u32>().ok()
+        })
+        .filter(|pid| !Path::new(&format!("/proc/{pid}")).exists())
+        .collect();
+    dead.sort_unstable();
+    dead.dedup();
+    for pid in dead {
+        if let Ok(bus) = BusConfig::new(&run_prefix(pid)) {
+            clean_prefix(&bus);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pair_exit(controller: ControllerExit, plant: ProcessEnd) -> PairExit {
+        PairExit {
+            controller,
+            plant,
+            stop_requested: false,
+            controller_killed: false,
+            plant_killed: false,
+            plant_failed_first: false,
+            last_status: None,
+        }
+    }
+
+    fn outcome(exit: PairExit) -> RunOutcome {
+        RunOutcome {
+            out_dir: PathBuf::from("out/x"),
+            summary: Summary {
+                scenario: "x".into(),
+                plant_clock: "lockstep".into(),
+                tick: "state".into(),
+                physics: Default::default(),
+                controller: Default::default(),
+                plant: None,
+                speed_vs_realtime: 1.0,
+                rows: 10,
+            },
+            exit,
+        }
+    }
+
+    #[test]
+    fn run_exit_code_is_0_only_for_a_controller_exit_0() {
+        let (lines, code) = ending(&outcome(pair_exit(
+            ControllerExit::Done,
+            ProcessEnd::Exited(0),
+        )));
+        assert_eq!((code, lines.len()), (0, 0));
+        let (lines, code) = ending(&outcome(pair_exit(
+            ControllerExit::TaskIncomplete,
+            ProcessEnd::Exited(0),
+        )));
+        assert_eq!(code, 5);
+        assert!(
+            lines
+                .iter()
+                .any(|l| l.contains("the run ended in safe mode")),
+            "{lines:?}"
+        );
+    }
+
+    #[test]
+    fn failed_runs_pass_the_controllers_documented_codes_on() {
+        let out = Path::new("out/x");
+        for (c, code) in [
+            (ControllerExit::BadConfiguration, 2),
+            (ControllerExit::NoPlant, 3),
+            (ControllerExit::BusOrPeer, 4),
+            (ControllerExit::TaskIncomplete, 5),
+            (ControllerExit::Failed(9), 1),
+            (ControllerExit::Killed(9), 1),
+        ] {
+            let f = failure(&pair_exit(c, ProcessEnd::Exited(0)), "", out);
+            assert_eq!(f.code, code, "{c:?}: {}", f.message);
+            assert!(f.message.contains("out/x is as it was"), "{}", f.message);
+        }
+        let mut plant_first = pair_exit(ControllerExit::Done, ProcessEnd::Exited(2));
+        plant_first.plant_failed_first = true;
+        let f = failure(&plant_first, "", out);
+        assert_eq!(f.code, 2);
+        assert!(
+            f.message.contains("plant-sim ended before"),
+            "{}",
+            f.message
+        );
+    }
+
+    #[test]
+    fn default_out_dir_refuses_names_that_leave_out() {
+        assert_eq!(
+            default_out_dir("paper").unwrap(),
+            PathBuf::from("out/paper")
+        );
+        assert_eq!(
+            default_out_dir("paper_v2.1-b").unwrap(),
+            PathBuf::from("out/paper_v2.1-b")
+        );
+        for bad in [
+            "",
+            "..",
+            ".hidden",
+            "a/b",
+            "../../etc",
+            "/abs",
+            "a b",
+            "x\0y",
+            "é",
+        ] {
+            let e = default_out_dir(bad).unwrap_err();
+            assert!(
+                e.0.contains("scenario.name") && e.0.contains("--out"),
+                "{bad:?}: {}",
+                e.0
+            );
+        }
     }
 }

@@ -1,12 +1,15 @@
 //! `tdyn status`: attach to a running robot's bus and print the latest controller and plant
 //! status (mode, counters, timing percentiles), once or continuously.
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Result, bail};
 use clap::Args;
 use serde_json::json;
 use tdyn_controller::safety::SafeReason;
+use tdyn_launch::{BadInput, Interrupted};
+use tdyn_protocol::names::NameError;
 use tdyn_protocol::{
     Bus, BusConfig, ControllerMode, ControllerStatus, Figures, PlantStatus, plant_flags,
 };
@@ -23,10 +26,30 @@ pub struct StatusArgs {
     /// Keep printing (every 0.5 s) until ctrl-c.
     #[arg(long)]
     pub watch: bool,
-    /// How long to wait for the first status [s].
-    #[arg(long, default_value_t = 2.0)]
+    /// How long to wait for the first status [s] (0 to 600).
+    #[arg(long, default_value_t = 2.0, value_parser = parse_wait_s, allow_negative_numbers = true)]
     pub wait_s: f64,
 }
+
+/// Longest `--wait-s` [s]: a status comes at 10 Hz, so anything longer is a typo.
+const MAX_WAIT_S: f64 = 600.0;
+
+/// `--wait-s`: a finite number of seconds in 0..=600.
+fn parse_wait_s(text: &str) -> Result<f64, String> {
+    let v: f64 = text
+        .trim()
+        .parse()
+        .map_err(|_| format!("{text:?} is not a number of seconds"))?;
+    if !v.is_finite() || !(0.0..=MAX_WAIT_S).contains(&v) {
+        return Err(format!(
+            "{text} s is out of range: give a finite number of seconds from 0 to {MAX_WAIT_S}"
+        ));
+    }
+    Ok(v)
+}
+
+/// Granularity of the waits, so that ctrl-c ends them at once.
+const POLL: Duration = Duration::from_millis(20);
 
 fn figures_json(f: &Figures) -> serde_json::Value {
     if f.count == 0 {
@@ -133,14 +156,20 @@ pub fn to_text(prefix: &str, c: Option<&ControllerStatus>, p: Option<&PlantStatu
     out
 }
 
-/// Runs `tdyn status`.
-pub fn run(args: &StatusArgs, stop: &std::sync::atomic::AtomicBool) -> Result<()> {
-    let cfg = BusConfig::from_flag_or_env(args.prefix.as_deref())?;
+/// Runs `tdyn status`. ctrl-c ends `--watch` (exit 0), or the wait for a first status
+/// ([`Interrupted`]).
+pub fn run(args: &StatusArgs, stop: &AtomicBool) -> Result<()> {
+    let cfg = BusConfig::from_flag_or_env(args.prefix.as_deref()).map_err(|e| match e {
+        NameError::BadPrefix(_) if args.prefix.is_some() => BadInput(format!("--prefix: {e}")),
+        NameError::BadPrefix(_) => BadInput(format!("TDYN_PREFIX: {e}")),
+        NameError::BadRoot(_) => BadInput(format!("TDYN_IOX_ROOT: {e}")),
+    })?;
     let bus = Bus::open("tdyn-status", &cfg)?;
     let c_sub = bus.subscriber::<ControllerStatus>()?;
     let p_sub = bus.subscriber::<PlantStatus>()?;
     let mut c_last = None;
     let mut p_last = None;
+    let wait = Duration::from_secs_f64(args.wait_s);
     let t0 = Instant::now();
     loop {
         if let Some(c) = c_sub.take_latest()? {
@@ -149,11 +178,20 @@ pub fn run(args: &StatusArgs, stop: &std::sync::atomic::AtomicBool) -> Result<()
         if let Some(p) = p_sub.take_latest()? {
             p_last = Some(p);
         }
-        let waited = t0.elapsed().as_secs_f64() >= args.wait_s;
-        if (c_last.is_some() && p_last.is_some()) || waited {
+        if (c_last.is_some() && p_last.is_some()) || t0.elapsed() >= wait {
             break;
         }
-        std::thread::sleep(Duration::from_millis(20));
+        if stop.load(Ordering::Relaxed) {
+            if c_last.is_none() && p_last.is_none() {
+                return Err(Interrupted(format!(
+                    "stopped by ctrl-c before any status arrived on prefix {:?}",
+                    cfg.prefix
+                ))
+                .into());
+            }
+            break;
+        }
+        std::thread::sleep(POLL);
     }
     if c_last.is_none() && p_last.is_none() && !args.watch {
         bail!(
@@ -168,15 +206,37 @@ pub fn run(args: &StatusArgs, stop: &std::sync::atomic::AtomicBool) -> Result<()
         } else {
             print!("{}", to_text(&cfg.prefix, c_last.as_ref(), p_last.as_ref()));
         }
-        if !args.watch || stop.load(std::sync::atomic::Ordering::Relaxed) {
+        if !args.watch {
             return Ok(());
         }
-        std::thread::sleep(Duration::from_millis(500));
+        let next = Instant::now() + Duration::from_millis(500);
+        while Instant::now() < next {
+            if stop.load(Ordering::Relaxed) {
+                return Ok(());
+            }
+            std::thread::sleep(POLL);
+        }
         if let Some(c) = c_sub.take_latest()? {
             c_last = Some(c);
         }
         if let Some(p) = p_sub.take_latest()? {
             p_last = Some(p);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wait_s_accepts_finite_seconds_up_to_ten_minutes() {
+        assert_eq!(parse_wait_s("0"), Ok(0.0));
+        assert_eq!(parse_wait_s("2.5"), Ok(2.5));
+        assert_eq!(parse_wait_s("600"), Ok(600.0));
+        for bad in ["inf", "-inf", "NaN", "1e308", "-1", "600.1", "abc", ""] {
+            let e = parse_wait_s(bad).unwrap_err();
+            assert!(e.contains("seconds"), "{bad}: {e}");
         }
     }
 }

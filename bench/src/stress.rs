@@ -3,8 +3,10 @@
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use super::child::ChildGuard;
-use super::cyclictest::ensure_installed;
+use anyhow::Context;
+use tdyn_launch::ChildGuard;
+
+use crate::cyclictest::ensure_installed;
 
 /// A running stress-ng. Stopped (with all its workers) by [`Stress::stop`] or on drop; it
 /// also ends by itself after its timeout, and dies with the benchmark (`PR_SET_PDEATHSIG`).
@@ -44,7 +46,8 @@ impl Stress {
             .stdout(Stdio::null())
             .stderr(Stdio::null());
         // Its own process group: stress-ng forks its workers, and stopping must reach them.
-        let mut guard = ChildGuard::spawn(&mut cmd, "stress-ng", true)?;
+        let mut guard = ChildGuard::spawn(&mut cmd, "stress-ng", true)
+            .with_context(|| format!("cannot start {}", exe.display()))?;
         // Let the workers start and the memory worker fault its pages in.
         std::thread::sleep(Duration::from_secs(1));
         if !guard.is_running() {
@@ -55,7 +58,7 @@ impl Stress {
 
     /// Stops stress-ng and its workers: SIGTERM, then SIGKILL after 2 s.
     pub fn stop(mut self) {
-        self.guard.stop(Duration::from_secs(2));
+        self.guard.stop(libc::SIGTERM, Duration::from_secs(2));
     }
 }
 

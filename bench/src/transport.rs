@@ -27,18 +27,19 @@ use std::net::{SocketAddr, UdpSocket};
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, anyhow, bail};
 use serde::Serialize;
+use tdyn_launch::{ChildGuard, Interrupted};
 use tdyn_protocol::{
     Bus, BusConfig, ControllerMode, JointState, JointTorque, Listener, PROTOCOL_VERSION, Pub, Sub,
     plant_flags,
 };
 use tdyn_rt::{LatencyHistogram, RtSettings, monotonic_ns};
-
-use super::child::ChildGuard;
 
 /// Name of the hidden subcommand that runs [`echo_main`]. The measuring side starts
 /// `<current exe> bench-echo ...`, so `main` must dispatch exactly this name.
@@ -380,6 +381,8 @@ pub struct TransportRequest {
     pub iox_prefix: String,
     /// iceoryx2 root directory of this bench run (at most 40 characters).
     pub iox_root: String,
+    /// The ctrl-c flag: when set, the measurement ends with [`Interrupted`].
+    pub stop: Arc<AtomicBool>,
 }
 
 /// Round-trip figures of one transport.
@@ -498,7 +501,8 @@ fn measure_here(req: &TransportRequest) -> anyhow::Result<TransportResult> {
         }
     };
 
-    let mut child = ChildGuard::spawn(&mut echo, "the bench echo process", false)?;
+    let mut child = ChildGuard::spawn(&mut echo, "the bench echo process", false)
+        .context("cannot start the bench echo process")?;
     let ready = wait_ready(&mut child, Duration::from_secs(10))?;
     let mut end: Box<dyn PlantEnd> = match pending {
         Pending::Iox(plant) => plant,
@@ -670,6 +674,11 @@ fn ping_pong(
     let mut warm = 0;
     let warm_end = Instant::now() + WARMUP_LIMIT;
     while warm < req.warmup {
+        if req.stop.load(Ordering::Relaxed) {
+            return Err(
+                Interrupted("stopped by ctrl-c during the transport round trips".into()).into(),
+            );
+        }
         if Instant::now() >= warm_end {
             bail!(
                 "{}: only {warm} of {} warm-up round trips answered within {} s: the echo side is not answering",
@@ -690,6 +699,11 @@ fn ping_pong(
     let max = req.round_trips.unwrap_or(u64::MAX);
     let mut done = 0;
     while done < max && Instant::now() < timed_end {
+        if req.stop.load(Ordering::Relaxed) {
+            return Err(
+                Interrupted("stopped by ctrl-c during the transport round trips".into()).into(),
+            );
+        }
         match round_trip(end, seq, RTT_TIMEOUT_NS)? {
             Some(ns) => {
                 rtt.record(ns);
@@ -721,12 +735,12 @@ fn stop_echo(
 ) {
     let _ = end.send_state(&state(STOP_SEQ, monotonic_ns()));
     match child.wait_timeout(Duration::from_secs(3)) {
-        Ok(Some(status)) if status.success() => {}
-        Ok(Some(status)) => notes.push(format!(
+        Some(status) if status.success() => {}
+        Some(status) => notes.push(format!(
             "{}: the echo process exited with {status}",
             t.label()
         )),
-        _ => {
+        None => {
             child.kill();
             notes.push(format!(
                 "{}: the echo process did not stop when asked; killed it",

@@ -10,12 +10,12 @@
 use std::io::Read;
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
-use std::time::Duration;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
+use tdyn_launch::{ChildGuard, Interrupted};
 use tdyn_protocol::Figures;
-
-use super::child::ChildGuard;
 
 /// Commands the benchmark runs, and the Debian package that provides each.
 const PACKAGES: &[(&str, &str)] = &[("cyclictest", "rt-tests"), ("stress-ng", "stress-ng")];
@@ -232,19 +232,6 @@ pub fn parse_output(text: &str, interval_us: u64) -> Result<CyclictestResult, Pa
     }
     let max_us = max_us.or(buckets.last().map(|b| b.0)).unwrap_or(0);
     let min_us = min_us.or(buckets.first().map(|b| b.0)).unwrap_or(0);
-    let quantile_us = |q: f64| -> u64 {
-        let rank = ((q * count as f64).ceil() as u64).clamp(1, count);
-        let mut seen = 0;
-        for &(us, c) in &buckets {
-            seen += c;
-            if seen >= rank {
-                return us;
-            }
-        }
-        // The rank lies among the overflows, beyond the histogram: the maximum is the best
-        // value known.
-        max_us
-    };
     // Overflows lie beyond the range: all late when the range covers an interval; otherwise
     // only the maximum's sample is known to be.
     let late_overflows = if range_us >= interval_us {
@@ -259,14 +246,7 @@ pub fn parse_output(text: &str, interval_us: u64) -> Result<CyclictestResult, Pa
         .sum::<u64>()
         + late_overflows;
     Ok(CyclictestResult {
-        figures: Figures {
-            count,
-            min_ns: min_us * 1000,
-            p50_ns: quantile_us(0.50) * 1000,
-            p99_ns: quantile_us(0.99) * 1000,
-            p999_ns: quantile_us(0.999) * 1000,
-            max_ns: max_us * 1000,
-        },
+        figures: figures_of(&buckets, count, min_us, max_us),
         avg_ns: avg_us.map(|a| a * 1000),
         overflows,
         late_by_a_period,
@@ -276,9 +256,78 @@ pub fn parse_output(text: &str, interval_us: u64) -> Result<CyclictestResult, Pa
     })
 }
 
+/// min/p50/p99/p99.9/max [ns] of 1 us buckets holding `count` samples in all (the ones
+/// beyond the buckets are overflows, above `max_us`). A percentile is its bucket's floor; one
+/// whose rank lies among the overflows reads as the maximum, the best value known.
+fn figures_of(buckets: &[(u64, u64)], count: u64, min_us: u64, max_us: u64) -> Figures {
+    let quantile_us = |q: f64| -> u64 {
+        let rank = ((q * count as f64).ceil() as u64).clamp(1, count.max(1));
+        let mut seen = 0;
+        for &(us, c) in buckets {
+            seen += c;
+            if seen >= rank {
+                return us;
+            }
+        }
+        max_us
+    };
+    Figures {
+        count,
+        min_ns: min_us * 1000,
+        p50_ns: quantile_us(0.50) * 1000,
+        p99_ns: quantile_us(0.99) * 1000,
+        p999_ns: quantile_us(0.999) * 1000,
+        max_ns: max_us * 1000,
+    }
+}
+
+/// The results of several runs (the slices of one bench part) as one: buckets, overflows
+/// and late wake-ups added, extremes kept, the mean weighted by count, the percentiles taken
+/// from the merged buckets (so they are as exact as one long run's). `None` for no results.
+pub fn merge(results: &[CyclictestResult]) -> Option<CyclictestResult> {
+    let first = results.first()?;
+    let mut buckets: std::collections::BTreeMap<u64, u64> = std::collections::BTreeMap::new();
+    for r in results {
+        for &(us, c) in &r.histogram_us {
+            *buckets.entry(us).or_default() += c;
+        }
+    }
+    let buckets: Vec<(u64, u64)> = buckets.into_iter().collect();
+    let count: u64 = results.iter().map(|r| r.figures.count).sum();
+    let min_us = results
+        .iter()
+        .map(|r| r.figures.min_ns / 1000)
+        .min()
+        .unwrap_or(0);
+    let max_us = results
+        .iter()
+        .map(|r| r.figures.max_ns / 1000)
+        .max()
+        .unwrap_or(0);
+    let avg_ns = results
+        .iter()
+        .map(|r| r.avg_ns.map(|a| (a as f64, r.figures.count as f64)))
+        .collect::<Option<Vec<_>>>()
+        .filter(|v| v.iter().map(|x| x.1).sum::<f64>() > 0.0)
+        .map(|v| {
+            let n: f64 = v.iter().map(|x| x.1).sum();
+            (v.iter().map(|(a, c)| a * c).sum::<f64>() / n).round() as u64
+        });
+    Some(CyclictestResult {
+        figures: figures_of(&buckets, count, min_us, max_us),
+        avg_ns,
+        overflows: results.iter().map(|r| r.overflows).sum(),
+        late_by_a_period: results.iter().map(|r| r.late_by_a_period).sum(),
+        histogram_us: buckets,
+        priority_obtained: results.iter().find_map(|r| r.priority_obtained),
+        command: first.command.clone(),
+    })
+}
+
 /// Runs cyclictest (installing it first where possible) and parses its output. Bounded:
-/// killed if it runs 30 s past its duration.
-pub fn run(req: &CyclictestRequest) -> anyhow::Result<CyclictestResult> {
+/// killed if it runs 30 s past its duration. When `stop` is set (ctrl-c), cyclictest is
+/// stopped and the run ends with [`Interrupted`].
+pub fn run(req: &CyclictestRequest, stop: &AtomicBool) -> anyhow::Result<CyclictestResult> {
     let exe = ensure_installed("cyclictest")?;
     let args = req.args();
     let command = format!("{} {}", exe.display(), args.join(" "));
@@ -287,7 +336,8 @@ pub fn run(req: &CyclictestRequest) -> anyhow::Result<CyclictestResult> {
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped());
-    let mut guard = ChildGuard::spawn(&mut cmd, "cyclictest", false)?;
+    let mut guard = ChildGuard::spawn(&mut cmd, "cyclictest", false)
+        .with_context(|| format!("cannot start {}", exe.display()))?;
     // The histogram is large (one line per us of range): read both pipes while it runs, or
     // cyclictest blocks on a full pipe at the end.
     let child = guard
@@ -297,14 +347,20 @@ pub fn run(req: &CyclictestRequest) -> anyhow::Result<CyclictestResult> {
         child.stdout.take().map(drain),
         child.stderr.take().map(drain),
     ];
-    let status = guard
-        .wait_timeout(Duration::from_secs(req.duration_s + 30))?
-        .with_context(|| {
-            format!(
-                "cyclictest did not finish within {} s of its duration; killed it",
-                30
-            )
-        })?;
+    let end = Instant::now() + Duration::from_secs(req.duration_s + 30);
+    let status = loop {
+        if let Some(status) = guard.wait_timeout(Duration::from_millis(50)) {
+            break status;
+        }
+        if stop.load(Ordering::Relaxed) {
+            guard.stop(libc::SIGINT, Duration::from_secs(2));
+            return Err(Interrupted("stopped by ctrl-c during cyclictest".into()).into());
+        }
+        if Instant::now() >= end {
+            guard.kill();
+            bail!("cyclictest did not finish within 30 s of its duration; killed it");
+        }
+    };
     let [stdout, stderr] = readers.map(|r| r.and_then(|h| h.join().ok()).unwrap_or_default());
     if !status.success() {
         let hint = if stderr.contains("ermission") || stderr.contains("nable to change scheduling")
@@ -431,6 +487,33 @@ mod tests {
             parse_output("# Total: 000000000\n", 1000),
             Err(ParseError::NoSamples)
         );
+    }
+
+    #[test]
+    fn cyclictest_merge_of_slices_equals_one_long_run() {
+        let a = parse_output(
+            "000010 000990\n000020 000009\n001500 000001\n# Total: 000001000\n# Min Latencies: 00010\n# Avg Latencies: 00012\n# Max Latencies: 01500\n",
+            1000,
+        )
+        .unwrap();
+        let b = parse_output(
+            "000012 000998\n000300 000002\n# Total: 000001000\n# Min Latencies: 00012\n# Avg Latencies: 00016\n# Max Latencies: 00300\n",
+            1000,
+        )
+        .unwrap();
+        let whole = parse_output(
+            "000010 000990\n000012 000998\n000020 000009\n000300 000002\n001500 000001\n# Total: 000002000\n# Min Latencies: 00010\n# Max Latencies: 01500\n",
+            1000,
+        )
+        .unwrap();
+        let m = merge(&[a, b]).unwrap();
+        assert_eq!(m.figures, whole.figures);
+        assert_eq!(m.histogram_us, whole.histogram_us);
+        assert_eq!(m.late_by_a_period, 1);
+        assert_eq!(m.avg_ns, Some(14_000));
+        // Rank 1998 of 2000: 1997 samples lie at or below 20 us, so it is in the 300 us bucket.
+        assert_eq!(m.figures.p999_ns, 300_000);
+        assert!(merge(&[]).is_none());
     }
 
     #[test]

@@ -198,6 +198,38 @@ impl StealMeter {
     pub fn percent(&self) -> Option<f64> {
         Some(steal_percent(self.before?, CpuTimes::now()?))
     }
+
+    /// The ticks since [`StealMeter::start`], to add up over several intervals.
+    pub fn ticks(&self) -> Option<CpuTimes> {
+        let before = self.before?;
+        let now = CpuTimes::now()?;
+        Some(CpuTimes {
+            total_ticks: now.total_ticks.saturating_sub(before.total_ticks),
+            steal_ticks: now.steal_ticks.saturating_sub(before.steal_ticks),
+        })
+    }
+}
+
+/// Steal added up over several intervals (the slices of one sub-part).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct StealSum {
+    sum: Option<CpuTimes>,
+}
+
+impl StealSum {
+    /// Adds the ticks of one interval (nothing when they were unreadable).
+    pub fn add(&mut self, ticks: Option<CpuTimes>) {
+        if let Some(t) = ticks {
+            let s = self.sum.get_or_insert_with(CpuTimes::default);
+            s.total_ticks += t.total_ticks;
+            s.steal_ticks += t.steal_ticks;
+        }
+    }
+
+    /// Steal over all intervals added [% of their CPU time], `None` if none was readable.
+    pub fn percent(&self) -> Option<f64> {
+        self.sum.map(|s| steal_percent(CpuTimes::default(), s))
+    }
 }
 
 #[cfg(test)]
@@ -243,6 +275,22 @@ ctxt 456\n";
         };
         assert!((steal_percent(a, b) - 20.0).abs() < 1e-12);
         assert_eq!(steal_percent(a, a), 0.0);
+    }
+
+    #[test]
+    fn steal_sum_weights_intervals_by_their_ticks() {
+        let mut sum = StealSum::default();
+        assert_eq!(sum.percent(), None);
+        sum.add(Some(CpuTimes {
+            total_ticks: 100,
+            steal_ticks: 10,
+        }));
+        sum.add(None);
+        sum.add(Some(CpuTimes {
+            total_ticks: 300,
+            steal_ticks: 0,
+        }));
+        assert!((sum.percent().unwrap() - 2.5).abs() < 1e-12);
     }
 
     #[test]
