@@ -368,8 +368,9 @@ fn run_part(ctx: &PartContext, load: Option<String>) -> PartReport {
     let mut loop_errors = Vec::new();
     let mut loop_steal = StealSum::default();
     let n = ctx.plan.len();
+    let mut interrupted_here = false;
     for (i, &slice_s) in ctx.plan.iter().enumerate() {
-        if stopped() {
+        if stopped() || interrupted_here {
             break;
         }
         let mut slice = SliceReport::new(i, slice_s);
@@ -396,14 +397,14 @@ fn run_part(ctx: &PartContext, load: Option<String>) -> PartReport {
                     slice.cyclictest_late_by_a_period = Some(r.late_by_a_period);
                     cyc_results.push(r);
                 }
-                Err(e) if interrupted(&e) => break,
+                Err(e) if interrupted(&e) => interrupted_here = true,
                 Err(e) => {
                     slice.errors.push(format!("cyclictest: {e:#}"));
                     cyc_errors.push(format!("{e:#}"));
                 }
             }
         }
-        if !args.skip_loop {
+        if !args.skip_loop && !interrupted_here {
             eprintln!(
                 "tdyn bench: slice {}/{n}: the real loop, {slice_s} s, tick {}",
                 i + 1,
@@ -435,7 +436,7 @@ fn run_part(ctx: &PartContext, load: Option<String>) -> PartReport {
                     slice.loop_deadline_misses = Some(figures.deadline_misses);
                     loop_results.push(figures);
                 }
-                Err(e) if interrupted(&e) => break,
+                Err(e) if interrupted(&e) => interrupted_here = true,
                 Err(e) => {
                     slice.errors.push(format!("real loop: {e:#}"));
                     loop_errors.push(format!("{e:#}"));
@@ -443,15 +444,22 @@ fn run_part(ctx: &PartContext, load: Option<String>) -> PartReport {
             }
         }
         slice.steal_percent = slice_meter.percent();
-        part.slices.push(slice);
+        // A slice cut by ctrl-c before anything in it finished is left out.
+        if slice.cyclictest.is_some()
+            || slice.loop_wake_latency.is_some()
+            || !slice.errors.is_empty()
+        {
+            part.slices.push(slice);
+        }
     }
-    let done = part.slices.len();
-    let cut_short = |what: &str, errors: &[String], done_ok: usize| -> Option<String> {
-        if done < n {
+    // A sub-part ran `done` of its `n` slices (the rest were cut by ctrl-c).
+    let cut_short = |what: &str, errors: &[String], ok: usize| -> Option<String> {
+        let done = ok + errors.len();
+        if done < n && ok > 0 {
             Some(format!(
                 "{what}: {STOPPED} after {done} of {n} slices; its figures cover those"
             ))
-        } else if !errors.is_empty() && done_ok > 0 {
+        } else if !errors.is_empty() && ok > 0 {
             Some(format!(
                 "{what}: {} of {n} slices failed (first: {}); its figures cover the others",
                 errors.len(),
@@ -498,7 +506,7 @@ fn run_part(ctx: &PartContext, load: Option<String>) -> PartReport {
             .extend(Row::from_loop_slices(&loop_results, steal));
         part.notes
             .extend(cut_short("real loop", &loop_errors, loop_results.len()));
-        if !loop_errors.is_empty() || done < n {
+        if !loop_errors.is_empty() {
             part.notes
                 .push(format!("the loop's logs are in {}", log_dir.display()));
         }

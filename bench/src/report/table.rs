@@ -92,27 +92,37 @@ impl PartReport {
         }
         let lens: Vec<u64> = self.slices.iter().map(|x| x.duration_s).collect();
         let same = lens.windows(2).all(|w| w[0] == w[1]);
-        let _ = writeln!(
-            s,
-            "cyclictest and the loop alternated in {n} slice{} of {} s each (cyclictest, loop, cyclictest, ...){}",
-            if n == 1 { "" } else { "s" },
-            if same {
-                lens[0].to_string()
-            } else {
-                lens.iter()
-                    .map(u64::to_string)
-                    .collect::<Vec<_>>()
-                    .join("/")
-            },
-            self.rows
-                .iter()
-                .find(|r| r.key == "loop_wake_latency")
-                .and_then(|r| r.figures_from.as_deref())
-                .filter(|f| f.starts_with("pooled"))
-                .map_or(String::new(), |_| {
-                    "; the loop rows are pooled from the slices' percentiles".to_string()
-                })
-        );
+        let pooled = self
+            .rows
+            .iter()
+            .find(|r| r.key == "loop_wake_latency")
+            .and_then(|r| r.figures_from.as_deref())
+            .is_some_and(|f| f.starts_with("pooled"));
+        if n == 1 {
+            let _ = writeln!(
+                s,
+                "cyclictest for {0} s, then the loop for {0} s (one slice: no spread; see --slices)",
+                lens[0]
+            );
+        } else {
+            let _ = writeln!(
+                s,
+                "cyclictest and the loop alternated in {n} slices of {} s each (cyclictest, loop, cyclictest, ...){}",
+                if same {
+                    lens[0].to_string()
+                } else {
+                    lens.iter()
+                        .map(u64::to_string)
+                        .collect::<Vec<_>>()
+                        .join("/")
+                },
+                if pooled {
+                    "; the loop rows are pooled from the slices' percentiles"
+                } else {
+                    ""
+                }
+            );
+        }
         if n > 1 && n <= MAX_SLICE_COLUMNS {
             let _ = write!(s, "  {:<30}", "per slice [us]");
             for sl in &self.slices {

@@ -180,6 +180,18 @@ pub fn verdict(parts: &[PartReport], host_warning: Option<&str>, duration_s: u64
         .iter()
         .find(|r| r.key == "loop_wake_latency")
         .and_then(|r| r.misses);
+    // The seconds the loop actually ran (fewer than asked when ctrl-c cut the run short).
+    let loop_s: u64 = part
+        .slices
+        .iter()
+        .filter(|s| s.loop_wake_latency.is_some())
+        .map(|s| s.duration_s)
+        .sum();
+    let duration_s = if part.slices.is_empty() {
+        duration_s
+    } else {
+        loop_s
+    };
     out.push(match misses {
         Some(0) => format!("0 deadline misses in {duration_s} s without load (target: 0 in 60 s)"),
         Some(n) => format!(
