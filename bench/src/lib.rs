@@ -318,6 +318,25 @@ fn remove_shm_files(dir: &Path, prefix: &str) {
     }
 }
 
+/// Removes the slice logs (`slice-<n>.log`) of an earlier run from `dir`, so that a log of a
+/// run with more slices is not mistaken for this run's. Nothing else there is touched: the
+/// folder is under the user's `--out`.
+fn remove_slice_logs(dir: &Path) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().to_string();
+        let is_log = name
+            .strip_prefix("slice-")
+            .and_then(|r| r.strip_suffix(".log"))
+            .is_some_and(|n| !n.is_empty() && n.chars().all(|c| c.is_ascii_digit()));
+        if is_log && e.file_type().is_ok_and(|t| t.is_file()) {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
+}
+
 /// What every part of one run shares.
 struct PartContext<'a> {
     args: &'a BenchArgs,
@@ -354,12 +373,11 @@ fn run_part(ctx: &PartContext, load: Option<String>) -> PartReport {
 
     let log_dir = args.out.join(format!("loop{tag}"));
     if !args.skip_loop {
-        // Logs of an earlier run with more slices must not be mistaken for this run's.
-        let _ = std::fs::remove_dir_all(&log_dir);
         if let Err(e) = std::fs::create_dir_all(&log_dir) {
             part.notes
                 .push(format!("cannot create {}: {e}", log_dir.display()));
         }
+        remove_slice_logs(&log_dir);
     }
     let mut cyc_results = Vec::new();
     let mut cyc_errors = Vec::new();
@@ -594,6 +612,34 @@ mod tests {
                 "{d}: {p:?}"
             );
         }
+    }
+
+    #[test]
+    fn only_old_slice_logs_are_removed_from_the_users_folder() {
+        let dir = std::env::temp_dir().join(format!("tdyn-slice-logs-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(dir.join("slice-3.log.d")).unwrap();
+        for f in [
+            "slice-1.log",
+            "slice-12.log",
+            "slice-x.log",
+            "notes.txt",
+            "slice-.log",
+        ] {
+            std::fs::write(dir.join(f), "x").unwrap();
+        }
+        remove_slice_logs(&dir);
+        let mut left: Vec<String> = std::fs::read_dir(&dir)
+            .unwrap()
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().to_string())
+            .collect();
+        left.sort();
+        assert_eq!(
+            left,
+            ["notes.txt", "slice-.log", "slice-3.log.d", "slice-x.log"]
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
