@@ -1,8 +1,9 @@
 //! Reading tdyn scenario files, shared by every process that reads one (controller, plant-sim,
 //! bridges, `tdyn`).
 //!
-//! - [`read_scenario`]: the file's text, refusing what is not a regular file (a FIFO would
-//!   hang the reader) or is larger than [`MAX_SCENARIO_BYTES`] (`/dev/zero` would never end).
+//! - [`read_scenario`] ([`file`]): the file's text, refusing what is not a regular file (a
+//!   FIFO would hang the reader) or is larger than [`MAX_SCENARIO_BYTES`] (`/dev/zero` would
+//!   never end).
 //! - [`parse_toml`]: serde from TOML; the error names the line, the key and what was expected.
 //! - [`ConfigError`] (file, line, key, message) and [`KeyError`] (a key relative to its table,
 //!   and the problem): the two shapes every validation reports with, so a message always reads
@@ -11,8 +12,8 @@
 #![warn(missing_docs)]
 
 pub mod check;
+pub mod file;
 
-use std::io::Read;
 use std::path::Path;
 
 /// Largest scenario file read [bytes]. Real scenarios are a few KiB; the cap keeps a wrong
@@ -90,46 +91,23 @@ pub const BUILT_IN: &str = "<built-in paper scenario>";
 
 /// Reads scenario text: `path`, or `built_in` (the paper scenario compiled into the caller)
 /// when `None`. Returns (name for messages, text). Refuses anything that is not a regular
-/// file, and files over [`MAX_SCENARIO_BYTES`], before reading them.
+/// file, and files over [`MAX_SCENARIO_BYTES`], before reading them (see [`file`]).
 pub fn read_scenario(path: Option<&Path>, built_in: &str) -> Result<(String, String), ConfigError> {
     let Some(p) = path else {
         return Ok((BUILT_IN.to_string(), built_in.to_string()));
     };
     let name = p.display().to_string();
-    let fail = |message: String| ConfigError::new(&name, "-", message);
-    let meta =
-        std::fs::metadata(p).map_err(|e| fail(format!("cannot read the scenario file: {e}")))?;
-    if !meta.is_file() {
-        return Err(fail(
-            "is not a regular file (a directory, FIFO or device); give the path of a .toml scenario"
-                .to_string(),
-        ));
-    }
-    if meta.len() > MAX_SCENARIO_BYTES {
-        return Err(fail(format!(
-            "is {} bytes; a scenario is at most {MAX_SCENARIO_BYTES} bytes: is this the right file?",
-            meta.len()
-        )));
-    }
-    let file =
-        std::fs::File::open(p).map_err(|e| fail(format!("cannot open the scenario file: {e}")))?;
-    // The size can change between stat and read: cap the read itself too.
-    let mut bytes = Vec::new();
-    file.take(MAX_SCENARIO_BYTES + 1)
-        .read_to_end(&mut bytes)
-        .map_err(|e| fail(format!("cannot read the scenario file: {e}")))?;
-    if bytes.len() as u64 > MAX_SCENARIO_BYTES {
-        return Err(fail(format!(
-            "grew beyond {MAX_SCENARIO_BYTES} bytes while being read"
-        )));
-    }
-    let text = String::from_utf8(bytes).map_err(|e| {
-        fail(format!(
-            "is not UTF-8 text (byte {}): a scenario is a TOML file",
-            e.utf8_error().valid_up_to()
-        ))
-    })?;
-    Ok((name, text))
+    file::read_scenario_file(p)
+        .map(|text| (name.clone(), text))
+        .map_err(|e| {
+            // The file error's text starts with the path; the ConfigError names it already.
+            let text = e.to_string();
+            let message = text
+                .strip_prefix(&format!("{name}: "))
+                .unwrap_or(&text)
+                .to_string();
+            ConfigError::new(&name, "-", message)
+        })
 }
 
 /// Parses TOML `text` (from `file`) into `T`, keeping serde's message (which names the key and
@@ -187,7 +165,7 @@ mod tests {
     }
 
     #[test]
-    fn fifo_device_and_huge_files_are_refused_without_reading() {
+    fn a_fifo_is_refused_naming_the_file_once() {
         let dir = std::env::temp_dir().join(format!("tdyn-scn-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let fifo = dir.join("fifo.toml");
@@ -196,15 +174,7 @@ mod tests {
         assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
         let e = read_scenario(Some(&fifo), "").unwrap_err();
         assert!(e.message.contains("not a regular file"), "{e}");
-        let e = read_scenario(Some(Path::new("/dev/zero")), "").unwrap_err();
-        assert!(e.message.contains("not a regular file"), "{e}");
-        let big = dir.join("big.toml");
-        let f = std::fs::File::create(&big).unwrap();
-        f.set_len(MAX_SCENARIO_BYTES + 1).unwrap();
-        let e = read_scenario(Some(&big), "").unwrap_err();
-        assert!(e.message.contains("at most"), "{e}");
-        let e = read_scenario(Some(&dir.join("missing.toml")), "").unwrap_err();
-        assert!(e.message.contains("cannot read"), "{e}");
+        assert_eq!(e.to_string().matches("fifo.toml").count(), 1, "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
         assert_eq!(
             read_scenario(None, "x = 1").unwrap(),

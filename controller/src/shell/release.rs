@@ -33,6 +33,9 @@ pub struct Released {
 }
 
 /// The source of releases.
+// One value per controller, built once and never moved in the loop: boxing the larger
+// variant would only add an indirection to every release.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug)]
 pub enum ReleaseSource {
     /// The controller's own clock.
