@@ -10,6 +10,7 @@
 //!   [`law::Law`] trait.
 //! - [`conditioning`]: NaN fallback, saturation and rate limit of the torque.
 
+pub mod cartesian;
 pub mod conditioning;
 pub mod law;
 pub mod safety;
