@@ -435,7 +435,9 @@ fn to_array(v: &Joints) -> JointArray {
 impl CartesianLaw {
     /// The law on `arm` (the controller's estimate) with validated `settings`; the task frame
     /// and the reference orientation are taken at `q_start_rad` (the first measured state)
-    /// where the config asks for the tool's. Start-up only.
+    /// where the config asks for the tool's. Give it the plant's first state once it has been
+    /// checked (a non-finite `q_start_rad` would poison the frame for the whole task).
+    /// Start-up only.
     ///
     /// # Panics
     /// If `settings` were validated for an arm with another number of joints (a caller bug).
@@ -1425,6 +1427,16 @@ mod tests {
     /// through the URDF path gives the same figures").
     #[test]
     fn planar_arm_through_arm_gives_the_papers_torque() {
+        let closed_form: Box<dyn Arm> =
+            Box::new(TwoLinkPlanar::new(TwoLinkParams::paper()).unwrap());
+        compare_with_planar_law(closed_form, true);
+        // The paper's arm as a URDF (the path a URDF scenario takes): the model agrees with
+        // the closed form to 1e-12, so the law does too, to rounding.
+        let urdf = load("models/paper_two_link/two_link.urdf", "base", "tip");
+        compare_with_planar_law(Box::new(urdf), false);
+    }
+
+    fn compare_with_planar_law(arm: Box<dyn Arm>, exact_position: bool) {
         use CartesianAxis::{Y, Z};
         let params = TwoLinkParams::paper();
         let mut paper = PlanarLaw::new(
@@ -1444,10 +1456,9 @@ mod tests {
             ],
             TaskFrame::World,
         );
-        let arm = TwoLinkPlanar::new(params).unwrap();
         let s = CartesianSettings::new(&cfg, &arm).unwrap();
         let q0 = joints(&[0.6, -1.2]);
-        let mut cart = CartesianLaw::new(Box::new(arm), s, &q0);
+        let mut cart = CartesianLaw::new(arm, s, &q0);
         let mut rng = Lcg(11);
         let mut compared = 0;
         for _ in 0..2000 {
@@ -1473,7 +1484,9 @@ mod tests {
             assert!(
                 (0..2).all(|i| (a.h_out[i] - b.h_out[i]).abs() < 1e-12 * (1.0 + a.h_out[i].abs()))
             );
-            assert_eq!(a.tool_position_m, b.tool_position_m);
+            if exact_position {
+                assert_eq!(a.tool_position_m, b.tool_position_m);
+            }
             if a.near_singular {
                 continue;
             }
