@@ -17,6 +17,7 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use iceoryx2::service::builder::event::{EventCreateError, EventOpenError, EventOpenOrCreateError};
 use iceoryx2::service::builder::publish_subscribe::{
     PublishSubscribeCreateError, PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
 };
@@ -138,43 +139,90 @@ impl Bus {
 
     fn pubsub<T: Topic>(&self) -> Result<PortFactoryPubSub<T>, BusError> {
         let service = self.cfg.service_name::<T>();
-        let name: ServiceName = service.as_str().try_into().map_err(|_| BusError::Service {
-            service: service.clone(),
-            reason: "invalid service name".to_string(),
-        })?;
-        self.node
-            .service_builder(&name)
-            .publish_subscribe::<T>()
-            .enable_safe_overflow(true)
-            .subscriber_max_buffer_size(T::MAX_BUFFER)
-            .history_size(0)
-            .max_publishers(1)
-            .max_subscribers(8)
-            .max_nodes(16)
-            .open_or_create()
-            .map_err(|e| BusError::Service {
-                reason: explain_pubsub(&e),
-                service,
-            })
+        let name = service_name(&service)?;
+        let open = || {
+            self.node
+                .service_builder(&name)
+                .publish_subscribe::<T>()
+                .enable_safe_overflow(true)
+                .subscriber_max_buffer_size(T::MAX_BUFFER)
+                .history_size(0)
+                .max_publishers(1)
+                .max_subscribers(8)
+                .max_nodes(16)
+                .open_or_create()
+        };
+        let half_created = |e: &PublishSubscribeOpenOrCreateError| {
+            use PublishSubscribeCreateError as C;
+            use PublishSubscribeOpenError as O;
+            matches!(
+                e,
+                PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+                    O::HangsInCreation | O::ServiceInCorruptedState
+                ) | PublishSubscribeOpenOrCreateError::PublishSubscribeCreateError(
+                    C::HangsInCreation | C::ServiceInCorruptedState
+                )
+            )
+        };
+        match open() {
+            Err(e) if half_created(&e) => {
+                self.remove_half_created(&name, &service, MessagingPattern::PublishSubscribe);
+                open()
+            }
+            other => other,
+        }
+        .map_err(|e| BusError::Service {
+            reason: explain_pubsub(&e, &self.cfg),
+            service,
+        })
+    }
+
+    /// A process that died while creating a service (killed in its first milliseconds) leaves
+    /// it half created, and every later open would fail with `HangsInCreation` (after
+    /// iceoryx2's one-second creation timeout). Nobody can be using a service that was never
+    /// completed, so its files are removed and the open is tried once more.
+    fn remove_half_created(&self, name: &ServiceName, service: &str, pattern: MessagingPattern) {
+        // SAFETY: the service never finished its creation, so no process uses it; the creator
+        // died (a live one finishes within iceoryx2's creation timeout, which just ran out).
+        let removed = unsafe { self.node.force_remove_service(name, pattern) };
+        tracing::warn!(
+            "service {service:?} was left half created by a process that died while creating it: removed its files ({removed:?}), trying again"
+        );
     }
 
     fn event<T: Topic>(&self) -> Result<PortFactoryEvent, BusError> {
         let service = self.cfg.service_name::<T>();
-        let name: ServiceName = service.as_str().try_into().map_err(|_| BusError::Service {
-            service: service.clone(),
-            reason: "invalid service name".to_string(),
-        })?;
-        self.node
-            .service_builder(&name)
-            .event()
-            .max_notifiers(4)
-            .max_listeners(8)
-            .max_nodes(16)
-            .open_or_create()
-            .map_err(|e| BusError::Service {
-                service,
-                reason: format!("event service: {e:?}"),
-            })
+        let name = service_name(&service)?;
+        let open = || {
+            self.node
+                .service_builder(&name)
+                .event()
+                .max_notifiers(4)
+                .max_listeners(8)
+                .max_nodes(16)
+                .open_or_create()
+        };
+        let half_created = |e: &EventOpenOrCreateError| {
+            matches!(
+                e,
+                EventOpenOrCreateError::EventOpenError(
+                    EventOpenError::HangsInCreation | EventOpenError::ServiceInCorruptedState
+                ) | EventOpenOrCreateError::EventCreateError(
+                    EventCreateError::ServiceInCorruptedState
+                )
+            )
+        };
+        match open() {
+            Err(e) if half_created(&e) => {
+                self.remove_half_created(&name, &service, MessagingPattern::Event);
+                open()
+            }
+            other => other,
+        }
+        .map_err(|e| BusError::Service {
+            service,
+            reason: format!("event service: {e:?}"),
+        })
     }
 
     /// A publisher of topic `T`; it also raises the topic's event when `T::NOTIFY`.
@@ -268,11 +316,18 @@ fn foreign_owner(root: &str) -> Option<u32> {
         })
 }
 
+fn service_name(service: &str) -> Result<ServiceName, BusError> {
+    service.try_into().map_err(|_| BusError::Service {
+        service: service.to_string(),
+        reason: "invalid service name".to_string(),
+    })
+}
+
 type PortFactoryPubSub<T> =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
 type PortFactoryEvent = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
 
-fn explain_pubsub(e: &PublishSubscribeOpenOrCreateError) -> String {
+fn explain_pubsub(e: &PublishSubscribeOpenOrCreateError, cfg: &BusConfig) -> String {
     use PublishSubscribeCreateError as C;
     use PublishSubscribeOpenError as O;
     match e {
@@ -295,7 +350,13 @@ fn explain_pubsub(e: &PublishSubscribeOpenOrCreateError) -> String {
         PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(O::ServiceInCorruptedState)
         | PublishSubscribeOpenOrCreateError::PublishSubscribeCreateError(
             C::ServiceInCorruptedState | C::HangsInCreation,
-        ) => "the service files are corrupted (a process died while creating them); stop all tdyn processes of this prefix and remove its files (rm -rf /tmp/iceoryx2 /dev/shm/iox2_*), or use another --prefix".to_string(),
+        ) => format!(
+            "the service files are corrupted (a process died while creating them) and removing them did not help; stop every tdyn process of prefix {:?}, then remove this robot's files only: rm -rf {}services/{fp}* {}nodes/{fp}* /dev/shm/{fp}* (or use another --prefix)",
+            cfg.prefix,
+            cfg.root,
+            cfg.root,
+            fp = cfg.file_prefix()
+        ),
         other => format!("{other:?}"),
     }
 }

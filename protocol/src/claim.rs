@@ -5,11 +5,14 @@
 //! A claim is an exclusive `flock` on `<root>tdyn/<file prefix><role>.lock`, held for the
 //! life of the process. The kernel drops the lock when the holder dies (even by SIGKILL), so
 //! a dead holder never blocks its successor: that is the takeover path after a crash. The
-//! file holds the holder's pid, program and start time, for the refusal message.
+//! file holds the holder's pid, program and start time, for the refusal message. A holder
+//! removes the file when it releases the claim (so short-lived prefixes leave nothing
+//! behind); a claimant checks after locking that the file it locked is still the one at the
+//! path, so a removal racing with its open cannot give the role to two processes.
 
 use std::fs::{File, OpenOptions};
 use std::io::{Read, Seek, Write};
-use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
+use std::os::unix::fs::{MetadataExt, OpenOptionsExt, PermissionsExt};
 use std::os::unix::io::AsRawFd;
 use std::path::PathBuf;
 
@@ -66,9 +69,19 @@ pub enum ClaimError {
 /// A held claim; dropping it (or the process ending) releases the role.
 #[derive(Debug)]
 pub struct Claim {
-    _file: File,
+    file: File,
     path: PathBuf,
     role: Role,
+}
+
+impl Drop for Claim {
+    fn drop(&mut self) {
+        // Removed while still locked: a claimant that opened the old file sees, after its
+        // lock, that the path no longer names it, and tries again.
+        let _ = std::fs::remove_file(&self.path);
+        // SAFETY: our own open descriptor.
+        unsafe { libc::flock(self.file.as_raw_fd(), libc::LOCK_UN) };
+    }
 }
 
 impl Claim {
@@ -94,34 +107,45 @@ impl Claim {
             // Owner and group only, like iceoryx2's own folders.
             let _ = std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o750));
         }
-        let mut file = OpenOptions::new()
-            .read(true)
-            .write(true)
-            .create(true)
-            .truncate(false)
-            .mode(0o600)
-            .open(&path)
-            .map_err(|e| io(permission(&e)))?;
-        // SAFETY: a valid open descriptor; flock has no memory effects.
-        let rc = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
-        if rc != 0 {
-            let err = std::io::Error::last_os_error();
-            if err.raw_os_error() == Some(libc::EWOULDBLOCK) {
-                let mut holder = String::new();
-                let _ = file.read_to_string(&mut holder);
-                let holder = holder.trim();
-                return Err(ClaimError::Held {
-                    role: role.name(),
-                    prefix: cfg.prefix.clone(),
-                    holder: if holder.is_empty() {
-                        "a process that is still starting".to_string()
-                    } else {
-                        holder.to_string()
-                    },
-                });
+        let mut file = loop {
+            let mut file = OpenOptions::new()
+                .read(true)
+                .write(true)
+                .create(true)
+                .truncate(false)
+                .mode(0o600)
+                .open(&path)
+                .map_err(|e| io(permission(&e)))?;
+            // SAFETY: a valid open descriptor; flock has no memory effects.
+            let rc = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
+            if rc != 0 {
+                let err = std::io::Error::last_os_error();
+                if err.raw_os_error() == Some(libc::EWOULDBLOCK) {
+                    let mut holder = String::new();
+                    let _ = file.read_to_string(&mut holder);
+                    let holder = holder.trim();
+                    return Err(ClaimError::Held {
+                        role: role.name(),
+                        prefix: cfg.prefix.clone(),
+                        holder: if holder.is_empty() {
+                            "a process that is still starting".to_string()
+                        } else {
+                            holder.to_string()
+                        },
+                    });
+                }
+                return Err(io(format!("flock failed: {err}")));
             }
-            return Err(io(format!("flock failed: {err}")));
-        }
+            // The previous holder may have removed the file between our open and our lock:
+            // then we locked an orphan, and must lock the file that is at the path now.
+            let same = match (file.metadata(), std::fs::metadata(&path)) {
+                (Ok(a), Ok(b)) => a.ino() == b.ino() && a.dev() == b.dev(),
+                _ => false,
+            };
+            if same {
+                break file;
+            }
+        };
         let exe = std::env::current_exe()
             .map(|p| p.display().to_string())
             .unwrap_or_else(|_| "?".to_string());
@@ -136,11 +160,7 @@ impl Claim {
             .and_then(|_| file.rewind())
             .and_then(|_| file.write_all(text.as_bytes()))
             .map_err(|e| io(format!("cannot write the claim file: {e}")))?;
-        Ok(Claim {
-            _file: file,
-            path,
-            role,
-        })
+        Ok(Claim { file, path, role })
     }
 
     /// The claim file.
@@ -215,7 +235,9 @@ mod tests {
         let plant = Claim::acquire(&cfg, Role::Plant).unwrap();
         drop(first);
         let again = Claim::acquire(&cfg, Role::Controller).unwrap();
+        let path = again.path().to_path_buf();
         drop((again, plant));
+        assert!(!path.exists(), "a released claim leaves no file behind");
         let _ = std::fs::remove_dir_all(&root);
     }
 }
