@@ -27,7 +27,7 @@ use tdyn_controller::Tick;
 use tdyn_controller::config::{
     ControllerConfig, PAPER_SCENARIO, PLANAR2_AXES, parse_toml, read_scenario_text,
 };
-use tdyn_model::{Elbow, Manipulator, TwoLinkParams, TwoLinkPlanar};
+use tdyn_model::TwoLinkParams;
 use tdyn_plant_sim::config::Clock;
 use tdyn_plant_sim::physics::EnvironmentConfig;
 use tdyn_plant_sim::physics::delay::MAX_DELAY_CYCLES;
@@ -394,31 +394,10 @@ pub fn analyze(args: &AnalyzeArgs, stop: &AtomicBool) -> Result<Analysis> {
 /// Effective mass of the arm at the contact along each task axis `[y, z]`,
 /// `1 / (J M^-1 J^T)_ii`, of `model` (the controller's, as the law uses it) with the tip at
 /// `tip_m` on the elbow-up branch. The start position of the task is where the paper's arm
-/// meets the surface. (A candidate to move next to the model once there are other arms.)
+/// meets the surface.
 pub fn contact_mass_kg(model: &TwoLinkParams, tip_m: [f64; 2]) -> Result<[f64; 2], String> {
-    let arm = TwoLinkPlanar::new(*model).map_err(|e| format!("{}: {}", e.key, e.problem))?;
-    let q = arm
-        .inverse_kinematics(tip_m, Elbow::Up)
-        .map_err(|e| e.to_string())?;
-    let j = arm.jacobian(&q);
-    let m_inv = arm
-        .mass_matrix(&q)
-        .try_inverse()
-        .ok_or("the mass matrix is singular there")?;
-    let mobility = j * m_inv * j.transpose();
-    let mut m = [0.0; 2];
-    for (i, slot) in m.iter_mut().enumerate() {
-        let v = mobility[(i, i)];
-        if !(v.is_finite() && v > 0.0) {
-            return Err(format!(
-                "the arm cannot move along axis {} there (J M^-1 J^T has {v} on its diagonal): \
-                 the pose is singular",
-                PLANAR2_AXES[i]
-            ));
-        }
-        *slot = 1.0 / v;
-    }
-    Ok(m)
+    // The controller's start-up check uses the same function.
+    tdyn_controller::config::stability::contact_mass_kg(model, tip_m)
 }
 
 /// [`contact_mass_kg`] of the built-in paper scenario: its controller model at its task start.
@@ -586,8 +565,10 @@ fn read(path: Option<&Path>) -> Result<(String, String)> {
 fn controller_of(file: &str, text: &str) -> Result<Option<ControllerConfig>> {
     let part: ControllerPart = parse_toml(file, text).map_err(|e| {
         BadInput(format!(
-            "{} (in the [controller] table): {}",
-            e.file, e.message
+            "{}{} (in the [controller] table): {}",
+            e.file,
+            e.line.map_or(String::new(), |l| format!(":{l}")),
+            e.message
         ))
     })?;
     Ok(part.controller)
@@ -595,8 +576,14 @@ fn controller_of(file: &str, text: &str) -> Result<Option<ControllerConfig>> {
 
 /// The `[plant]` keys `tdyn analyze` reads, if the file has a `[plant]` table.
 fn plant_of(file: &str, text: &str) -> Result<Option<PlantPart>> {
-    let part: PlantFilePart = parse_toml(file, text)
-        .map_err(|e| BadInput(format!("{} (in the [plant] table): {}", e.file, e.message)))?;
+    let part: PlantFilePart = parse_toml(file, text).map_err(|e| {
+        BadInput(format!(
+            "{}{} (in the [plant] table): {}",
+            e.file,
+            e.line.map_or(String::new(), |l| format!(":{l}")),
+            e.message
+        ))
+    })?;
     Ok(part.plant)
 }
 

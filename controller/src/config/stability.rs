@@ -1,19 +1,81 @@
-//! The start-up stability check: every force axis's contact loop against the environment
-//! the compensator was designed for, with the same analysis `tdyn analyze` runs. An unstable
+//! The start-up stability check: every force axis's contact loop against the environment the
+//! compensator was designed for, with the same analysis `tdyn analyze` runs: the paper's
+//! Eq. 10 in continuous time, and the sampled-data loop that runs (the contact oscillator on
+//! the arm's effective mass at the task's contact pose, the held force term, the real
+//! discretization of `H`, and the delay the configured timing produces). An unstable
 //! configuration is refused with the roots unless `controller.allow_unstable` is set.
 
-use tdyn_analysis::{AxisSpec, ContactLoop, Discretization, Environment};
+use tdyn_analysis::{AxisSpec, ContactLoop, Discretization, Environment, SampledLoop};
+use tdyn_model::{Elbow, Manipulator, TwoLinkParams, TwoLinkPlanar};
 
 use super::schema::{AxisConfig, ExpectedEnvironment};
 
-/// The start-up stability check (paper Eq. 10, and the sampled loop at the real rate with
-/// the real discretization): the same analysis `tdyn analyze` runs. An axis with `H = 0`
-/// has no contact loop to check.
+/// What the check assumes about the loop around one axis.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoopTiming {
+    /// Control period [s].
+    pub period_s: f64,
+    /// Discretization of `H`.
+    pub method: Discretization,
+    /// Whole cycles between a state and the torque that answers it reaching the arm: 0 in
+    /// lockstep and with `tick = "state"`, 1 with `tick = "timer"` against a free-running
+    /// plant (the two clocks' phase), plus the plant's `torque_delay_cycles` study option.
+    pub torque_delay_cycles: usize,
+    /// The plant's `sensor_delay_cycles` study option.
+    pub sensor_delay_cycles: usize,
+}
+
+impl LoopTiming {
+    /// Why the torque delay is what it is, for messages.
+    pub fn describe(&self) -> String {
+        format!(
+            "sampled at {} s ({:?}) with {} cycle(s) of torque delay and {} of sensor delay",
+            self.period_s, self.method, self.torque_delay_cycles, self.sensor_delay_cycles
+        )
+    }
+}
+
+/// The cycles of torque delay a timing produces: a lockstep plant, or a controller released
+/// by each state, answers state k before the plant's next period (0); a controller on its
+/// own timer against a free-running plant may answer the state before, by the clocks' phase
+/// (1). A late cycle adds more; this is the nominal delay.
+pub fn timing_delay_cycles(plant_lockstep: bool, state_tick: bool) -> usize {
+    usize::from(!(plant_lockstep || state_tick))
+}
+
+/// The effective mass the tip presents along each task axis (y, z) of the planar arm at the
+/// tip position `tip_m` (elbow up): `1 / (J M^-1 J^T)_ii` [kg].
+pub fn contact_mass_kg(model: &TwoLinkParams, tip_m: [f64; 2]) -> Result<[f64; 2], String> {
+    let arm = TwoLinkPlanar::new(*model).map_err(|e| format!("{}: {}", e.key, e.problem))?;
+    let q = arm
+        .inverse_kinematics(tip_m, Elbow::Up)
+        .map_err(|e| e.to_string())?;
+    let j = arm.jacobian(&q);
+    let m_inv = arm
+        .mass_matrix(&q)
+        .try_inverse()
+        .ok_or("the mass matrix is singular there")?;
+    let mobility = j * m_inv * j.transpose();
+    let mut m = [0.0; 2];
+    for (i, slot) in m.iter_mut().enumerate() {
+        let v = mobility[(i, i)];
+        if !(v.is_finite() && v > 0.0) {
+            return Err(format!(
+                "the arm cannot move along task axis {i} there (J M^-1 J^T has {v} on its diagonal): the pose is singular"
+            ));
+        }
+        *slot = 1.0 / v;
+    }
+    Ok(m)
+}
+
+/// Checks one axis (an axis with `H = 0` has no contact loop to check). `m_eff_kg` is the
+/// effective mass along the axis at the contact pose.
 pub fn check_contact_stability(
     name: &str,
     a: &AxisConfig,
-    period_s: f64,
-    method: Discretization,
+    timing: &LoopTiming,
+    m_eff_kg: f64,
     env: &ExpectedEnvironment,
 ) -> Result<(), String> {
     if a.h_num.iter().all(|v| *v == 0.0) {
@@ -26,6 +88,16 @@ pub fn check_contact_stability(
         ke_n_per_m: env.stiffness_n_per_m,
     };
     let lp = ContactLoop::new(&spec, &environment).map_err(|err| err.to_string())?;
+    let roots = lp.continuous_roots().map_err(|err| err.to_string())?;
+    let stable_c = lp.is_stable_continuous().map_err(|err| err.to_string())?;
+    let sampled = SampledLoop::new(timing.period_s, timing.method, m_eff_kg)
+        .with_delays(timing.torque_delay_cycles, timing.sensor_delay_cycles);
+    let verdict = lp
+        .sampled_verdict(&sampled)
+        .map_err(|err| err.to_string())?;
+    if stable_c && verdict.stable {
+        return Ok(());
+    }
     let fmt_roots = |roots: &[tdyn_analysis::C64]| {
         roots
             .iter()
@@ -33,18 +105,8 @@ pub fn check_contact_stability(
             .collect::<Vec<_>>()
             .join(", ")
     };
-    let roots = lp.continuous_roots().map_err(|err| err.to_string())?;
-    let stable_c = lp.is_stable_continuous().map_err(|err| err.to_string())?;
-    let poles = lp
-        .discrete_poles(period_s, method, 0)
-        .map_err(|err| err.to_string())?;
-    let stable_d = tdyn_analysis::contact::all_in_unit_disc(&poles);
-    if stable_c && stable_d {
-        return Ok(());
-    }
-    let radius = poles.iter().map(|p| p.norm()).fold(0.0, f64::max);
     Err(format!(
-        "the contact loop of axis {name} is unstable against the expected environment (K_E = {} N/m, C_E = {} N s/m, M_E = {} kg): continuous roots of G D + E N: [{}]{}; sampled loop at {} s ({:?}): largest |z| = {radius:.4}{}. Redesign H (tdyn design, then check with tdyn analyze), or set controller.allow_unstable = true for a study (never on real drives)",
+        "the contact loop of axis {name} is unstable against the expected environment (K_E = {} N/m, C_E = {} N s/m, M_E = {} kg): continuous roots of G D + E N: [{}]{}; the loop that runs ({}, effective mass {m_eff_kg:.3} kg at the task's start): largest |z| = {:.4}{}. Redesign H (tdyn design, then check with tdyn analyze), or set controller.allow_unstable = true for a study (never on real drives)",
         env.stiffness_n_per_m,
         env.damping_ns_per_m,
         env.mass_kg,
@@ -54,9 +116,9 @@ pub fn check_contact_stability(
         } else {
             " (a root with Re >= 0)"
         },
-        period_s,
-        method,
-        if stable_d {
+        timing.describe(),
+        verdict.spectral_radius,
+        if verdict.stable {
             " (stable)"
         } else {
             " (outside the unit circle)"

@@ -11,7 +11,7 @@ use tdyn_scenario::check::{self, per};
 use tdyn_scenario::{ConfigError, KeyError, parse_toml};
 
 use super::schema::{ControllerConfig, ControllerFile, ScenarioMeta, Tick};
-use super::stability::check_contact_stability;
+use super::stability::{LoopTiming, check_contact_stability, contact_mass_kg, timing_delay_cycles};
 use crate::core::CoreConfig;
 use crate::core::law::{Law, LawConfig, PlanarLaw};
 use crate::core::safety::InputLimits;
@@ -194,14 +194,18 @@ impl Validated {
         check::within("mass_kg", env.mass_kg, 0.0, 1e6, "kg").map_err(at(ee))?;
         c.rt.validate()
             .map_err(|m| ConfigError::new(file, "controller.rt", m))?;
+        let task = Task::new(&parsed.task, &PLANAR2_AXES, meta.duration_s).map_err(at("task"))?;
+        check_reach(&model, &task, meta.duration_s).map_err(at("task"))?;
         if !c.allow_unstable {
-            for name in PLANAR2_AXES {
-                check_contact_stability(name, &c.axes[name], period_s, c.discretization, env)
+            let timing = loop_timing(c, parsed.plant.as_ref());
+            let start = task.at(0.0);
+            let m_eff = contact_mass_kg(&c.model, [start.x_m[0], start.x_m[1]])
+                .map_err(|m| ConfigError::new(file, "task.start_x_m", m))?;
+            for (i, name) in PLANAR2_AXES.iter().enumerate() {
+                check_contact_stability(name, &c.axes[*name], &timing, m_eff[i], env)
                     .map_err(|m| ConfigError::new(file, format!("controller.axes.{name}"), m))?;
             }
         }
-        let task = Task::new(&parsed.task, &PLANAR2_AXES, meta.duration_s).map_err(at("task"))?;
-        check_reach(&model, &task, meta.duration_s).map_err(at("task"))?;
         if let Some(plant) = &parsed.plant {
             check_against_plant(plant, period_s, &model, &q_limit).map_err(at("plant"))?;
         }
@@ -255,6 +259,25 @@ impl Validated {
     /// The control law this configuration describes (built once, at start-up).
     pub fn build_law(&self) -> Box<dyn Law> {
         Box::new(PlanarLaw::new(self.model, self.law.clone()))
+    }
+}
+
+/// The timing the start-up check assumes: the configured tick against the scenario's plant
+/// clock, plus the plant's delay study options (the `[plant]` table of the same file).
+fn loop_timing(c: &ControllerConfig, plant: Option<&toml::Value>) -> LoopTiming {
+    let get = |key: &str| plant.and_then(|p| p.get(key));
+    let lockstep = get("clock").and_then(toml::Value::as_str) == Some("lockstep");
+    let cycles = |key: &str| {
+        get(key)
+            .and_then(toml::Value::as_integer)
+            .map_or(0, |v| v.clamp(0, 64) as usize)
+    };
+    LoopTiming {
+        period_s: c.period_s,
+        method: c.discretization,
+        torque_delay_cycles: timing_delay_cycles(lockstep, c.tick == Tick::State)
+            + cycles("torque_delay_cycles"),
+        sensor_delay_cycles: cycles("sensor_delay_cycles"),
     }
 }
 
@@ -561,6 +584,30 @@ mod tests {
                 .message
                 .contains("K_E = 100000000")
         );
+    }
+
+    #[test]
+    fn the_start_up_check_assumes_the_delay_of_the_configured_timing() {
+        // The paper's H is stable up to about 6.7e7 N/m in the loop that runs without delay,
+        // and up to about 2.0e7 N/m with the one cycle a timer tick against a free-running
+        // plant adds (see analysis/src/sampled.rs and tests/tests/stability.rs).
+        let stiff = with(
+            "stiffness_n_per_m = 1.0e6\ndamping_ns_per_m = 0.0\nmass_kg = 0.0\n\n[controller.watchdog]",
+            "stiffness_n_per_m = 4.0e7\ndamping_ns_per_m = 0.0\nmass_kg = 0.0\n\n[controller.watchdog]",
+        );
+        let timer = Validated::from_text("s.toml", &stiff).unwrap_err();
+        assert_eq!(timer.key, "controller.axes.z", "{timer}");
+        assert!(
+            timer.message.contains("1 cycle(s) of torque delay"),
+            "{timer}"
+        );
+        let state = stiff.replacen("tick = \"timer\"", "tick = \"state\"", 1);
+        assert!(Validated::from_text("s.toml", &state).is_ok());
+        let lockstep = stiff.replacen("clock = \"realtime\"", "clock = \"lockstep\"", 1);
+        assert!(Validated::from_text("s.toml", &lockstep).is_ok());
+        // A plant study delay counts on top.
+        let delayed = state.replacen("substeps = 10", "substeps = 10\ntorque_delay_cycles = 2", 1);
+        assert!(Validated::from_text("s.toml", &delayed).is_err());
     }
 
     #[test]

@@ -221,16 +221,6 @@ impl TorqueKeeper {
         (apply, ev)
     }
 
-    /// Counts `n` more periods of the decision just taken (a real-time plant catching up after
-    /// its clock woke late applies one decision for several periods).
-    pub fn extend(&mut self, n: u64) {
-        if self.braked {
-            self.counts.braked_cycles += n;
-        } else if self.safe {
-            self.counts.safe_cycles += n;
-        }
-    }
-
     /// Takes a fresh command of an accepted controller.
     fn take(&mut self, t: &JointTorque, ev: &mut KeeperEvents) {
         if self.bound != Some(t.controller_id) || self.released {

@@ -67,8 +67,11 @@ pub struct RunnerOptions {
 /// What the runner measured (written by `plant-sim --summary`).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct PlantSummary {
-    /// Cycles run.
+    /// Loop cycles run (one keeper decision each).
     pub cycles: u64,
+    /// Periods served: the simulated time in periods (more than `cycles` when the clock woke
+    /// whole periods late and the simulator caught up).
+    pub periods: u64,
     /// Cycles without a fresh torque while a controller was bound (the wait for the first
     /// command and the time after a final command do not count).
     pub missed_torques: u64,
@@ -142,6 +145,9 @@ pub struct BridgeLoop<'a> {
     rt: RtReport,
     e2e: LatencyHistogram,
     wake: LatencyHistogram,
+    /// The next state's seq: periods served (more than cycles when the clock caught up).
+    seq: u64,
+    /// Loop cycles run (one decision of the keeper each).
     cycle: u64,
     status_seq: u64,
     deadline_misses: u64,
@@ -212,6 +218,7 @@ impl<'a> BridgeLoop<'a> {
             rt,
             e2e: LatencyHistogram::new(),
             wake: LatencyHistogram::new(),
+            seq: 0,
             cycle: 0,
             status_seq: 0,
             deadline_misses: 0,
@@ -222,7 +229,7 @@ impl<'a> BridgeLoop<'a> {
         })
     }
 
-    /// Periods served so far (the next state's seq).
+    /// Loop cycles run so far.
     pub fn cycles(&self) -> u64 {
         self.cycle
     }
@@ -236,7 +243,7 @@ impl<'a> BridgeLoop<'a> {
         {
             return false;
         }
-        let k = self.cycle;
+        let k = self.seq;
         let reading = backend.read();
         let publish_ns = monotonic_ns();
         let stamp_ns = match self.opts.clock {
@@ -274,7 +281,6 @@ impl<'a> BridgeLoop<'a> {
             .keeper
             .decide(waited.newest.as_ref(), &reading.qd_rad_s);
         events::push_keeper(self.logger.ring(), &ev, k);
-        self.keeper.extend(periods - 1);
         for _ in 0..periods {
             match apply {
                 Apply::Brake => backend.hold(),
@@ -285,9 +291,9 @@ impl<'a> BridgeLoop<'a> {
             events::push_bus_error(self.logger.ring(), k);
             self.bus_errors_logged = true;
         }
-        let before = self.cycle;
-        self.cycle += periods;
-        if self.cycle / self.opts.status_every_cycles != before / self.opts.status_every_cycles {
+        self.seq += periods;
+        self.cycle += 1;
+        if self.cycle.is_multiple_of(self.opts.status_every_cycles) {
             let status = self.status();
             self.ports.publish_status(&status);
             self.status_seq += 1;
@@ -353,6 +359,7 @@ impl<'a> BridgeLoop<'a> {
         let c = self.keeper.counts();
         let summary = PlantSummary {
             cycles: self.cycle,
+            periods: self.seq,
             missed_torques: c.missed,
             max_consecutive_missed: c.max_missed_run,
             safe_cycles: c.safe_cycles,
