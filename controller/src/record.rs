@@ -206,6 +206,13 @@ impl RecordSink {
     }
 }
 
+/// A record file created at start, not yet written.
+#[derive(Debug)]
+pub struct RecordFile {
+    path: PathBuf,
+    out: BufWriter<std::fs::File>,
+}
+
 /// The writer thread and its file.
 #[derive(Debug)]
 pub struct RecordWriter {
@@ -215,19 +222,27 @@ pub struct RecordWriter {
 }
 
 impl RecordWriter {
-    /// Creates `path` now (so a bad path fails before the run) with `header`, and starts the
-    /// writer thread. Call before the real-time setup: the thread must run at normal
-    /// priority, unpinned.
-    pub fn start(
-        path: &Path,
-        header: &RecordHeader,
-    ) -> Result<(RecordWriter, RecordSink), RecordError> {
-        let p = path.display().to_string();
+    /// Creates `path` now, so that a path that cannot be written fails at start, before the
+    /// controller waits for a plant or runs a task. Nothing is written yet.
+    pub fn create(path: &Path) -> Result<RecordFile, RecordError> {
         let file = std::fs::File::create(path).map_err(|source| RecordError::Io {
-            path: p.clone(),
+            path: path.display().to_string(),
             source,
         })?;
-        let mut out = BufWriter::new(file);
+        Ok(RecordFile {
+            path: path.to_path_buf(),
+            out: BufWriter::new(file),
+        })
+    }
+
+    /// Writes `header` into `file` and starts the writer thread. Call before the real-time
+    /// setup: the thread must run at normal priority, unpinned.
+    pub fn start(
+        file: RecordFile,
+        header: &RecordHeader,
+    ) -> Result<(RecordWriter, RecordSink), RecordError> {
+        let RecordFile { path, mut out } = file;
+        let p = path.display().to_string();
         out.write_all(MAGIC).map_err(|source| RecordError::Io {
             path: p.clone(),
             source,
@@ -257,7 +272,7 @@ impl RecordWriter {
             .map_err(|source| RecordError::Io { path: p, source })?;
         Ok((
             RecordWriter {
-                path: path.to_path_buf(),
+                path,
                 thread: Some(thread),
                 stop,
             },
@@ -378,7 +393,8 @@ mod tests {
             dof: 2,
             axes: vec!["y".into(), "z".into()],
         };
-        let (writer, mut sink) = RecordWriter::start(&path, &header).unwrap();
+        let file = RecordWriter::create(&path).unwrap();
+        let (writer, mut sink) = RecordWriter::start(file, &header).unwrap();
         for k in 0..10_000u64 {
             let mut row = RecordRow {
                 t_s: k as f64 * 1e-3,
@@ -416,7 +432,7 @@ mod tests {
         );
         // A path that cannot be written fails at start, before any run.
         let bad = dir.join("no/such/dir/r.bin");
-        assert!(RecordWriter::start(&bad, &header).is_err());
+        assert!(RecordWriter::create(&bad).is_err());
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -336,7 +336,13 @@ pub fn analyze(args: &AnalyzeArgs, stop: &AtomicBool) -> Result<Analysis> {
     let timing = timing(args, plant.as_ref(), plant_file, &controller)?;
     let (contact_pose_m, contact_pose_source) =
         contact_pose(&controller_source, &controller_text, scenario.as_ref())?;
-    let m_eff = contact_mass_kg(&controller.model, contact_pose_m).map_err(|e| {
+    let Some(model) = controller.model.planar() else {
+        return Err(BadInput(format!(
+            "{controller_source}: controller.model is an arm from a URDF file: tdyn analyze works on the planar arm's axes today; for a URDF arm the controller checks every force axis at start, at the pose the plant reports (or use tdyn design --m-eff with the arm's effective mass)"
+        ))
+        .into());
+    };
+    let m_eff = contact_mass_kg(model, contact_pose_m).map_err(|e| {
         BadInput(format!(
             "{controller_source}: controller.model at the contact pose ({}, {}) m from \
              {contact_pose_source}: {e}",
@@ -406,7 +412,11 @@ pub(crate) fn paper_contact_mass_kg() -> Result<[f64; 2]> {
     let c = controller_of(file, PAPER_SCENARIO)?
         .ok_or_else(|| anyhow!("the built-in scenario has no [controller]"))?;
     let (pose, _) = contact_pose(file, PAPER_SCENARIO, None)?;
-    contact_mass_kg(&c.model, pose).map_err(|e| anyhow!("{file}: {e}"))
+    let model = c
+        .model
+        .planar()
+        .ok_or_else(|| anyhow!("{file}: the built-in scenario's arm is the planar one"))?;
+    contact_mass_kg(model, pose).map_err(|e| anyhow!("{file}: {e}"))
 }
 
 /// The cycles of torque delay the configured timing produces, and why (see

@@ -16,7 +16,7 @@ pub use schema::{
     SafeConfig, ScenarioMeta, Tick, WatchdogConfig,
 };
 pub use tdyn_scenario::{ConfigError, parse_toml};
-pub use validate::{PLANAR2_AXES, ShellSettings, Validated};
+pub use validate::{ArmSpec, PLANAR2_AXES, ShellSettings, Validated};
 
 /// The paper scenario (SPEC section 2), compiled in so the binaries work from any folder.
 pub const PAPER_SCENARIO: &str = include_str!("../../../deploy/scenarios/paper.toml");

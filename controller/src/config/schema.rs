@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 
 use serde::Deserialize;
 use tdyn_analysis::Discretization;
-use tdyn_model::TwoLinkParams;
+use tdyn_model::{TwoLinkParams, UrdfArmConfig};
 use tdyn_rt::RtSettings;
 
 use crate::core::task::TaskConfig;
@@ -216,9 +216,16 @@ pub struct ControllerConfig {
     #[serde(default)]
     pub allow_unstable: bool,
     /// The controller's model of the arm (its estimate `M_hat`, `v_hat`).
-    pub model: TwoLinkParams,
-    /// Target dynamics per task axis (`y`, `z`).
+    pub model: ModelConfig,
+    /// Target dynamics per task axis (`y`, `z` for the planar arm; any of `x, y, z, rx, ry,
+    /// rz` for an arm from a URDF).
     pub axes: BTreeMap<String, AxisConfig>,
+    /// Task frame and orientation reference of a URDF arm's Cartesian task.
+    #[serde(default)]
+    pub cartesian: CartesianConfig,
+    /// Posture task of the null space (URDF arms with more joints than task axes).
+    #[serde(default)]
+    pub null_space: Option<NullSpaceTable>,
     /// Near-singular Jacobian handling.
     #[serde(default)]
     pub inverse: InverseConfig,
@@ -237,6 +244,85 @@ pub struct ControllerConfig {
     /// Real-time treatment of the loop thread.
     #[serde(default)]
     pub rt: RtSettings,
+}
+
+/// `[controller.model]`: the planar two-link arm's parameters (the paper's arm), or an arm
+/// from a URDF file (`urdf = "..."`, `base_link`, `tool_link`, ...).
+#[derive(Debug, Clone, PartialEq)]
+pub enum ModelConfig {
+    /// The planar two-link arm in the y-z plane.
+    Planar(TwoLinkParams),
+    /// A serial chain from a URDF file; a relative path is taken from the scenario's folder.
+    Urdf(UrdfArmConfig),
+}
+
+impl<'de> Deserialize<'de> for ModelConfig {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        use serde::de::Error;
+        // The table says which it is: a `urdf` key makes it a URDF arm. Each kind then reads
+        // with its own unknown-key check, so a misspelt key is named, not "no variant".
+        let v = toml::Value::deserialize(d)?;
+        let urdf = v.get("urdf").is_some();
+        if urdf {
+            UrdfArmConfig::deserialize(v)
+                .map(ModelConfig::Urdf)
+                .map_err(|e| D::Error::custom(format!("(URDF arm) {}", e.message())))
+        } else {
+            TwoLinkParams::deserialize(v)
+                .map(ModelConfig::Planar)
+                .map_err(|e| {
+                    D::Error::custom(format!(
+                        "(planar arm; give urdf = \"...\" for an arm from a URDF file) {}",
+                        e.message()
+                    ))
+                })
+        }
+    }
+}
+
+impl ModelConfig {
+    /// The planar arm's parameters, if it is the planar arm.
+    pub fn planar(&self) -> Option<&TwoLinkParams> {
+        match self {
+            ModelConfig::Planar(p) => Some(p),
+            ModelConfig::Urdf(_) => None,
+        }
+    }
+}
+
+/// `[controller.cartesian]`: how a URDF arm's task axes are written.
+#[derive(Debug, Clone, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct CartesianConfig {
+    /// `world` (default) or `tool`: the tool frame as it was at the task's start.
+    pub frame: FrameName,
+    /// Reference of the rotation axes' set-points: the tool's orientation at the task's start
+    /// (default), or this fixed orientation in the world, roll-pitch-yaw as in URDF [rad].
+    pub orientation_rpy_rad: Option<[f64; 3]>,
+}
+
+/// Name of a task frame.
+#[derive(Debug, Clone, Copy, Default, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum FrameName {
+    /// The world frame.
+    #[default]
+    World,
+    /// The tool frame at the task's start.
+    Tool,
+}
+
+/// `[controller.null_space]`: the posture task `u_0 = Kp (q_rest - q) - Kv qd`, one value per
+/// joint.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct NullSpaceTable {
+    /// Stiffness per joint [1/s^2].
+    pub kp_per_s2: Vec<f64>,
+    /// Damping per joint [1/s].
+    pub kv_per_s: Vec<f64>,
+    /// Rest posture [rad].
+    pub q_rest_rad: Vec<f64>,
 }
 
 fn default_wait() -> f64 {

@@ -4,19 +4,27 @@
 //! (a task out of reach, periods that differ between plant and controller, a start pose the
 //! watchdog would refuse, a segment past the scenario's end).
 
+use std::path::Path;
 use tdyn_analysis::SosFilter;
-use tdyn_model::{Elbow, TwoLinkPlanar};
+
+use tdyn_model::{Arm, Elbow, TwoLinkPlanar, UrdfArm, UrdfArmConfig};
 use tdyn_rt::RtSettings;
 use tdyn_scenario::check::{self, per};
 use tdyn_scenario::{ConfigError, KeyError, parse_toml};
 
-use super::schema::{ControllerConfig, ControllerFile, ScenarioMeta, Tick};
+use super::schema::{
+    AxisConfig, ControllerConfig, ControllerFile, FrameName, ModelConfig, ScenarioMeta, Tick,
+};
 use super::stability::{LoopTiming, check_contact_stability, contact_mass_kg, timing_delay_cycles};
 use crate::core::CoreConfig;
+use crate::core::cartesian::{
+    AxisLawConfig, CartesianAxis, CartesianLaw, CartesianLawConfig, CartesianSettings,
+    NullSpaceConfig, OrientationReference, TaskFrame,
+};
 use crate::core::law::{Law, LawConfig, PlanarLaw};
 use crate::core::safety::InputLimits;
 use crate::core::task::Task;
-use crate::core::types::{MAX_AXES, MAX_JOINTS};
+use crate::core::types::{JointArray, MAX_AXES, MAX_JOINTS};
 
 /// Task axis names of the planar two-link arm.
 pub const PLANAR2_AXES: [&str; 2] = ["y", "z"];
@@ -49,6 +57,28 @@ pub struct ShellSettings {
     pub dof: usize,
 }
 
+/// The arm the controller models and the law that runs on it.
+#[derive(Debug, Clone)]
+pub enum ArmSpec {
+    /// The paper's planar two-link arm with its square law (task axes y, z).
+    Planar {
+        /// The model.
+        model: TwoLinkPlanar,
+        /// Gains and discretized compensators of the axes y, z.
+        law: LawConfig<2>,
+    },
+    /// An arm from a URDF file with the Cartesian law on up to six axes.
+    Urdf {
+        /// The model.
+        arm: UrdfArm,
+        /// The law's validated settings.
+        settings: CartesianSettings,
+        /// The force axes' target dynamics, for the start-up stability check at the pose the
+        /// plant reports.
+        axes: Vec<(CartesianAxis, AxisConfig)>,
+    },
+}
+
 /// Everything the controller needs, validated.
 #[derive(Debug, Clone)]
 pub struct Validated {
@@ -56,10 +86,10 @@ pub struct Validated {
     pub meta: ScenarioMeta,
     /// The raw `[controller]` (for reports; the loop uses the validated fields).
     pub raw: ControllerConfig,
-    /// The controller's arm model.
-    pub model: TwoLinkPlanar,
-    /// Law gains and discretized compensators.
-    pub law: LawConfig<2>,
+    /// The controller's arm and its law's gains.
+    pub arm: ArmSpec,
+    /// Task axis names, in the order of the task's channels.
+    pub axis_names: Vec<&'static str>,
     /// The task.
     pub task: Task,
     /// The core's settings.
@@ -92,14 +122,21 @@ impl Validated {
             .map_err(at("controller"))?;
         check::count("status_every_cycles", c.status_every_cycles, 1, 1_000_000)
             .map_err(at("controller"))?;
-        c.model
-            .validate()
-            .map_err(|pe| KeyError::new(pe.key, pe.problem).in_file(file, "controller.model"))?;
-        let model = TwoLinkPlanar::new(c.model)
-            .map_err(|pe| KeyError::new(pe.key, pe.problem).in_file(file, "controller.model"))?;
-        let dof = 2;
-        let axes = PLANAR2_AXES.len();
-        let law = validate_axes(c, &PLANAR2_AXES).map_err(at("controller"))?;
+        let (arm, axis_names, needs_moment) = match &c.model {
+            ModelConfig::Planar(params) => {
+                params.validate().map_err(|pe| {
+                    KeyError::new(pe.key, pe.problem).in_file(file, "controller.model")
+                })?;
+                let model = TwoLinkPlanar::new(*params).map_err(|pe| {
+                    KeyError::new(pe.key, pe.problem).in_file(file, "controller.model")
+                })?;
+                let law = validate_axes(c, &PLANAR2_AXES).map_err(at("controller"))?;
+                (ArmSpec::Planar { model, law }, PLANAR2_AXES.to_vec(), false)
+            }
+            ModelConfig::Urdf(urdf) => urdf_parts(file, c, urdf)?,
+        };
+        let dof = arm_dof(&arm);
+        let axes = axis_names.len();
         validate_inverse(c).map_err(at("controller.inverse"))?;
         let w = &c.watchdog;
         let wd = "controller.watchdog";
@@ -194,12 +231,16 @@ impl Validated {
         check::within("mass_kg", env.mass_kg, 0.0, 1e6, "kg").map_err(at(ee))?;
         c.rt.validate()
             .map_err(|m| ConfigError::new(file, "controller.rt", m))?;
-        let task = Task::new(&parsed.task, &PLANAR2_AXES, meta.duration_s).map_err(at("task"))?;
-        check_reach(&model, &task, meta.duration_s).map_err(at("task"))?;
-        if !c.allow_unstable {
+        let task = Task::new(&parsed.task, &axis_names, meta.duration_s).map_err(at("task"))?;
+        if let ArmSpec::Planar { model, .. } = &arm {
+            check_reach(model, &task, meta.duration_s).map_err(at("task"))?;
+        }
+        if let (false, Some(params)) = (c.allow_unstable, c.model.planar()) {
+            // The planar arm's contact pose is the task's start; a URDF arm's is checked at
+            // the pose the plant reports (`Validated::check_stability_at`).
             let timing = loop_timing(c, parsed.plant.as_ref());
             let start = task.at(0.0);
-            let m_eff = contact_mass_kg(&c.model, [start.x_m[0], start.x_m[1]])
+            let m_eff = contact_mass_kg(params, [start.x_m[0], start.x_m[1]])
                 .map_err(|m| ConfigError::new(file, "task.start_x_m", m))?;
             for (i, name) in PLANAR2_AXES.iter().enumerate() {
                 check_contact_stability(name, &c.axes[*name], &timing, m_eff[i], env)
@@ -207,12 +248,12 @@ impl Validated {
             }
         }
         if let Some(plant) = &parsed.plant {
-            check_against_plant(plant, period_s, &model, &q_limit).map_err(at("plant"))?;
+            check_against_plant(plant, period_s, &arm, &q_limit).map_err(at("plant"))?;
         }
         let limits = InputLimits {
             dof,
             axes,
-            needs_moment: false,
+            needs_moment,
             q_rad: q_limit,
             qd_rad_s: qd_limit,
             f_n: f_limit,
@@ -225,8 +266,8 @@ impl Validated {
         Ok(Validated {
             meta,
             raw: c.clone(),
-            model,
-            law,
+            arm,
+            axis_names,
             task,
             core: CoreConfig {
                 period_s,
@@ -256,10 +297,151 @@ impl Validated {
         (self.meta.duration_s / self.core.period_s).round() as u64
     }
 
-    /// The control law this configuration describes (built once, at start-up).
-    pub fn build_law(&self) -> Box<dyn Law> {
-        Box::new(PlanarLaw::new(self.model, self.law.clone()))
+    /// The control law this configuration describes, built once at start-up from the first
+    /// state `q_start_rad` (a Cartesian task's tool frame and orientation reference are the
+    /// tool's there).
+    pub fn build_law(&self, q_start_rad: &JointArray) -> Box<dyn Law> {
+        match &self.arm {
+            ArmSpec::Planar { model, law } => Box::new(PlanarLaw::new(*model, law.clone())),
+            ArmSpec::Urdf { arm, settings, .. } => Box::new(CartesianLaw::new(
+                Box::new(arm.clone()),
+                *settings,
+                q_start_rad,
+            )),
+        }
     }
+
+    /// The start-up stability check of a URDF arm's force axes at the pose the plant reports
+    /// (the effective mass depends on it), with the timing of `plant_lockstep` and the tick in
+    /// use. The planar arm was checked at validation (its contact pose is the task's start).
+    pub fn check_stability_at(
+        &self,
+        q_rad: &JointArray,
+        plant_lockstep: bool,
+        tick: Tick,
+    ) -> Result<(), ConfigError> {
+        let ArmSpec::Urdf { arm, axes, .. } = &self.arm else {
+            return Ok(());
+        };
+        if self.raw.allow_unstable {
+            return Ok(());
+        }
+        let timing = LoopTiming {
+            period_s: self.core.period_s,
+            method: self.raw.discretization,
+            torque_delay_cycles: timing_delay_cycles(plant_lockstep, tick == Tick::State),
+            sensor_delay_cycles: 0,
+        };
+        let mut q = tdyn_model::Joints::zeros();
+        q.as_mut_slice()[..MAX_JOINTS].copy_from_slice(q_rad);
+        for (axis, a) in axes {
+            let m_eff = effective_mass_kg(arm, &q, axis.index());
+            check_contact_stability(
+                axis.name(),
+                a,
+                &timing,
+                m_eff,
+                &self.raw.expected_environment,
+            )
+            .map_err(|m| {
+                ConfigError::new(
+                    &self.file,
+                    format!("controller.axes.{}", axis.name()),
+                    format!("at the plant's start pose: {m}"),
+                )
+            })?;
+        }
+        Ok(())
+    }
+}
+
+/// `1 / (J M^-1 J^T)_ii` of world axis `i` (0..3 linear, 3..6 angular) at `q` [kg or kg m^2].
+fn effective_mass_kg(arm: &UrdfArm, q: &tdyn_model::Joints, i: usize) -> f64 {
+    let t = arm.terms(q, &tdyn_model::Joints::zeros());
+    let Some(chol) = t.mass.cholesky() else {
+        return f64::INFINITY;
+    };
+    let row = t.jacobian.row(i).transpose();
+    let v = row.dot(&chol.solve(&row));
+    if v > 0.0 { 1.0 / v } else { f64::INFINITY }
+}
+
+fn arm_dof(arm: &ArmSpec) -> usize {
+    match arm {
+        ArmSpec::Planar { .. } => 2,
+        ArmSpec::Urdf { arm, .. } => arm.dof(),
+    }
+}
+
+/// A URDF arm: the model, the Cartesian law's axes and settings. Returns the spec, the axis
+/// names in channel order, and whether a rotational axis is force controlled (the sensor must
+/// then measure moments).
+fn urdf_parts(
+    file: &str,
+    c: &ControllerConfig,
+    urdf: &UrdfArmConfig,
+) -> Result<(ArmSpec, Vec<&'static str>, bool), ConfigError> {
+    let base = Path::new(file).parent().unwrap_or(Path::new("."));
+    let arm = UrdfArm::load(urdf, base)
+        .map_err(|e| ConfigError::new(file, "controller.model", e.to_string()))?;
+    let mut axes: Vec<(CartesianAxis, AxisConfig)> = Vec::new();
+    for (name, a) in &c.axes {
+        let axis = CartesianAxis::from_name(name).ok_or_else(|| {
+            ConfigError::new(
+                file,
+                format!("controller.axes.{name}"),
+                "unknown axis: a Cartesian task has axes x, y, z, rx, ry, rz",
+            )
+        })?;
+        axes.push((axis, a.clone()));
+    }
+    axes.sort_by_key(|(axis, _)| axis.index());
+    let mut law_axes = Vec::new();
+    let mut needs_moment = false;
+    for (axis, a) in &axes {
+        let key = format!("axes.{}", axis.name());
+        let h = axis_filter(c, &key, a).map_err(|e| e.in_file(file, "controller"))?;
+        needs_moment |= axis.is_rotation() && !h.is_zero();
+        law_axes.push(AxisLawConfig {
+            axis: *axis,
+            kp_per_s2: a.kp_per_s2,
+            kv_per_s: a.kv_per_s,
+            h,
+        });
+    }
+    let cfg = CartesianLawConfig {
+        axes: law_axes,
+        frame: match c.cartesian.frame {
+            FrameName::World => TaskFrame::World,
+            FrameName::Tool => TaskFrame::Tool,
+        },
+        orientation: match c.cartesian.orientation_rpy_rad {
+            Some(rpy) => OrientationReference::Rpy(rpy),
+            None => OrientationReference::ToolAtStart,
+        },
+        null_space: c.null_space.as_ref().map(|n| NullSpaceConfig {
+            kp_per_s2: n.kp_per_s2.clone(),
+            kv_per_s: n.kv_per_s.clone(),
+            q_rest_rad: n.q_rest_rad.clone(),
+        }),
+        sigma_min_m_per_rad: c.inverse.sigma_min_m_per_rad,
+        dls_lambda_max: c.inverse.dls_lambda_max,
+    };
+    let settings = CartesianSettings::new(&cfg, &arm).map_err(|e| e.in_file(file, "controller"))?;
+    let names = settings.axis_names();
+    let force_axes = axes
+        .into_iter()
+        .filter(|(_, a)| a.h_num.iter().any(|v| *v != 0.0))
+        .collect();
+    Ok((
+        ArmSpec::Urdf {
+            arm,
+            settings,
+            axes: force_axes,
+        },
+        names,
+        needs_moment,
+    ))
 }
 
 /// The timing the start-up check assumes: the configured tick against the scenario's plant
@@ -305,40 +487,9 @@ fn validate_axes(c: &ControllerConfig, axes: &[&str; 2]) -> Result<LawConfig<2>,
                 "missing: give kp_per_s2, kv_per_s, h_num and h_den (h_num = [0.0] for a pure position axis)",
             )
         })?;
-        // G(s) = s^2 + Kv s + Kp is stable iff Kp > 0 and Kv > 0.
-        kp[i] = check::within(
-            &format!("{key}.kp_per_s2"),
-            a.kp_per_s2,
-            1e-12,
-            1e12,
-            "1/s^2",
-        )
-        .map_err(|e| KeyError::new(e.key, format!("{} (free motion must be stable)", e.problem)))?;
-        kv[i] = check::within(&format!("{key}.kv_per_s"), a.kv_per_s, 1e-12, 1e9, "1/s").map_err(
-            |e| KeyError::new(e.key, format!("{} (free motion must be stable)", e.problem)),
-        )?;
-        if a.h_num.is_empty() {
-            return Err(KeyError::new(
-                format!("{key}.h_num"),
-                "is empty: give the numerator of H (highest power of s first), or h_num = [0.0] for a pure position axis (H = 0)",
-            ));
-        }
-        if a.h_den.is_empty() {
-            return Err(KeyError::new(
-                format!("{key}.h_den"),
-                "is empty: give the denominator of H (highest power of s first), [1.0] for H = 0",
-            ));
-        }
-        let num_is_zero = a.h_num.iter().all(|v| *v == 0.0);
-        h[i] = if num_is_zero
-            && a.h_den.iter().all(|v| v.is_finite())
-            && a.h_den.iter().any(|v| *v != 0.0)
-        {
-            SosFilter::zero()
-        } else {
-            SosFilter::design(&a.h_num, &a.h_den, c.period_s, c.discretization)
-                .map_err(|fe| KeyError::new(format!("{key}.h_num / h_den"), fe.to_string()))?
-        };
+        h[i] = axis_filter(c, &key, a)?;
+        kp[i] = a.kp_per_s2;
+        kv[i] = a.kv_per_s;
     }
     Ok(LawConfig {
         kp,
@@ -347,6 +498,39 @@ fn validate_axes(c: &ControllerConfig, axes: &[&str; 2]) -> Result<LawConfig<2>,
         sigma_min_m_per_rad: c.inverse.sigma_min_m_per_rad,
         dls_lambda_max: c.inverse.dls_lambda_max,
     })
+}
+
+/// The axis's gains checked and its `H` discretized (`H = 0` for a pure position axis).
+fn axis_filter(c: &ControllerConfig, key: &str, a: &AxisConfig) -> Result<SosFilter, KeyError> {
+    // G(s) = s^2 + Kv s + Kp is stable iff Kp > 0 and Kv > 0.
+    check::within(
+        &format!("{key}.kp_per_s2"),
+        a.kp_per_s2,
+        1e-12,
+        1e12,
+        "1/s^2",
+    )
+    .map_err(|e| KeyError::new(e.key, format!("{} (free motion must be stable)", e.problem)))?;
+    check::within(&format!("{key}.kv_per_s"), a.kv_per_s, 1e-12, 1e9, "1/s")
+        .map_err(|e| KeyError::new(e.key, format!("{} (free motion must be stable)", e.problem)))?;
+    if a.h_num.is_empty() {
+        return Err(KeyError::new(
+            format!("{key}.h_num"),
+            "is empty: give the numerator of H (highest power of s first), or h_num = [0.0] for a pure position axis (H = 0)",
+        ));
+    }
+    if a.h_den.is_empty() {
+        return Err(KeyError::new(
+            format!("{key}.h_den"),
+            "is empty: give the denominator of H (highest power of s first), [1.0] for H = 0",
+        ));
+    }
+    let num_is_zero = a.h_num.iter().all(|v| *v == 0.0);
+    if num_is_zero && a.h_den.iter().all(|v| v.is_finite()) && a.h_den.iter().any(|v| *v != 0.0) {
+        return Ok(SosFilter::zero());
+    }
+    SosFilter::design(&a.h_num, &a.h_den, c.period_s, c.discretization)
+        .map_err(|fe| KeyError::new(format!("{key}.h_num / h_den"), fe.to_string()))
 }
 
 fn validate_inverse(c: &ControllerConfig) -> Result<(), KeyError> {
@@ -395,7 +579,7 @@ fn check_reach(model: &TwoLinkPlanar, task: &Task, duration_s: f64) -> Result<()
 fn check_against_plant(
     plant: &toml::Value,
     period_s: f64,
-    model: &TwoLinkPlanar,
+    arm: &ArmSpec,
     q_limit: &[f64; MAX_JOINTS],
 ) -> Result<(), KeyError> {
     if let Some(p) = plant.get("period_s").and_then(toml::Value::as_float)
@@ -409,37 +593,46 @@ fn check_against_plant(
         ));
     }
     let start = plant.get("start");
-    let tip = start
-        .and_then(|s| s.get("tip_m"))
-        .and_then(toml::Value::as_array)
-        .map(|a| {
-            a.iter()
-                .filter_map(toml::Value::as_float)
-                .collect::<Vec<_>>()
-        });
-    let elbow = match start
-        .and_then(|s| s.get("elbow"))
-        .and_then(toml::Value::as_str)
-    {
-        Some("down") => Elbow::Down,
-        _ => Elbow::Up,
+    let q_start: Option<Vec<f64>> = match arm {
+        ArmSpec::Planar { model, .. } => {
+            let tip = start
+                .and_then(|s| s.get("tip_m"))
+                .and_then(toml::Value::as_array)
+                .map(|a| {
+                    a.iter()
+                        .filter_map(toml::Value::as_float)
+                        .collect::<Vec<_>>()
+                });
+            let elbow = match start
+                .and_then(|s| s.get("elbow"))
+                .and_then(toml::Value::as_str)
+            {
+                Some("down") => Elbow::Down,
+                _ => Elbow::Up,
+            };
+            tip.filter(|t| t.len() == 2)
+                .and_then(|t| model.inverse_kinematics([t[0], t[1]], elbow).ok())
+                .map(|q| vec![q[0], q[1]])
+        }
+        ArmSpec::Urdf { .. } => start
+            .and_then(|s| s.get("q_rad"))
+            .and_then(toml::Value::as_array)
+            .map(|a| a.iter().filter_map(toml::Value::as_float).collect()),
     };
-    if let Some(tip) = tip
-        && tip.len() == 2
-        && let Ok(q) = model.inverse_kinematics([tip[0], tip[1]], elbow)
-    {
-        for i in 0..2 {
-            if q[i].abs() > q_limit[i] {
-                return Err(KeyError::new(
-                    "start.tip_m",
-                    format!(
-                        "puts joint {} at {:.4} rad, beyond controller.watchdog.q_limit_rad[{i}] = {} rad: the controller would refuse the plant's first state; widen the limit or move the start",
-                        i + 1,
-                        q[i],
-                        q_limit[i]
-                    ),
-                ));
-            }
+    let key = match arm {
+        ArmSpec::Planar { .. } => "start.tip_m",
+        ArmSpec::Urdf { .. } => "start.q_rad",
+    };
+    for (i, q) in q_start.iter().flatten().enumerate().take(MAX_JOINTS) {
+        if q.abs() > q_limit[i] {
+            return Err(KeyError::new(
+                key,
+                format!(
+                    "puts joint {} at {q:.4} rad, beyond controller.watchdog.q_limit_rad[{i}] = {} rad: the controller would refuse the plant's first state; widen the limit or move the start",
+                    i + 1,
+                    q_limit[i]
+                ),
+            ));
         }
     }
     Ok(())
@@ -454,9 +647,13 @@ mod tests {
     fn built_in_paper_scenario_is_valid() {
         let v = Validated::from_text("paper", PAPER_SCENARIO).unwrap();
         assert_eq!(v.task_cycles(), 6000);
-        assert_eq!(v.law.kp, [400.0, 400.0]);
-        assert!(v.law.h[0].is_zero());
-        assert_eq!(v.law.h[1].order(), 2);
+        let ArmSpec::Planar { law, .. } = &v.arm else {
+            panic!("the paper's arm is the planar one");
+        };
+        assert_eq!(law.kp, [400.0, 400.0]);
+        assert!(law.h[0].is_zero());
+        assert_eq!(law.h[1].order(), 2);
+        assert_eq!(v.axis_names, ["y", "z"]);
     }
 
     fn with(old: &str, new: &str) -> String {

@@ -201,6 +201,12 @@ impl<'a> ControllerLoop<'a> {
     /// record threads, then applies the real-time setup. `None` when stopped while waiting.
     pub fn start(cfg: &'a Validated, opts: &'a RunOptions) -> Result<Option<Self>, RunError> {
         let claim = Claim::acquire(&opts.bus, Role::Controller)?;
+        // A record path that cannot be written fails now, not after the task.
+        let record_file = opts
+            .record
+            .as_deref()
+            .map(RecordWriter::create)
+            .transpose()?;
         let bus = Bus::open(
             &format!("tdyn-controller-{}", std::process::id()),
             &opts.bus,
@@ -232,6 +238,14 @@ impl<'a> ControllerLoop<'a> {
             Err(NotFound::NoForce) => return Err(RunError::NoForce { service }),
         };
         check_found(cfg, &found, &service)?;
+        // A URDF arm's contact loop is checked at the pose the plant starts in.
+        let tick_now = opts.tick.unwrap_or(sh.tick);
+        cfg.check_stability_at(&found.state.q_rad, found.lockstep, tick_now)
+            .map_err(|e| RunError::StartRefused {
+                file: e.file.clone(),
+                key: e.key.clone(),
+                detail: e.message.clone(),
+            })?;
         let lockstep = found.lockstep;
         let mut tick = opts.tick.unwrap_or(sh.tick);
         if lockstep && tick == Tick::Timer {
@@ -251,9 +265,9 @@ impl<'a> ControllerLoop<'a> {
         // Helper threads first: started after the real-time setup they would inherit the
         // loop's SCHED_FIFO priority and CPU.
         let logger = EventLogger::start();
-        let record = match &opts.record {
-            Some(path) => Some(RecordWriter::start(
-                path,
+        let record = match record_file {
+            Some(file) => Some(RecordWriter::start(
+                file,
                 &RecordHeader {
                     scenario: cfg.meta.name.clone(),
                     period_s: cfg.core.period_s,
@@ -301,7 +315,7 @@ impl<'a> ControllerLoop<'a> {
             &found.force,
             now,
         );
-        let core = ControllerCore::new(cfg.core, cfg.build_law(), cfg.task);
+        let core = ControllerCore::new(cfg.core, cfg.build_law(&found.state.q_rad), cfg.task);
         Ok(Some(ControllerLoop {
             cfg,
             opts,
