@@ -1,14 +1,18 @@
 //! The plant process's configuration: the `[plant]` table of a scenario file (the simulated
 //! arm and environment, plus how the runner behaves), parsed and validated once.
 
+use std::path::Path;
+
 use serde::Deserialize;
-use tdyn_model::TwoLinkParams;
+use tdyn_model::{Arm, TwoLinkParams, UrdfArm, UrdfArmConfig};
 use tdyn_protocol::MAX_DOF;
 use tdyn_rt::RtSettings;
 use tdyn_scenario::check::{self, per};
 use tdyn_scenario::{ConfigError, KeyError, parse_toml};
 
-use crate::physics::{EnvironmentConfig, SensorConfig, SimConfig, StartConfig};
+use crate::physics::{
+    ArmSimConfig, EnvironmentConfig, PlaneConfig, SensorConfig, SimConfig, StartConfig,
+};
 
 /// The paper scenario, built in so the binary works from any folder.
 pub const PAPER_SCENARIO: &str = include_str!("../../deploy/scenarios/paper.toml");
@@ -85,16 +89,24 @@ pub struct PlantConfig {
     pub period_s: f64,
     /// RK4 substeps per period.
     pub substeps: u32,
-    /// The true arm.
-    pub arm: TwoLinkParams,
-    /// Start pose.
-    pub start: StartConfig,
-    /// Environment.
-    pub environment: EnvironmentConfig,
-    /// Force sensor model.
+    /// The true arm: the planar two-link arm's parameters, or an arm from a URDF file.
+    pub arm: PlantArm,
+    /// Start pose of the planar arm (tip position and elbow branch).
+    #[serde(default)]
+    pub start: Option<StartConfig>,
+    /// Start pose of a URDF arm, one position per joint [rad].
+    #[serde(default)]
+    pub start_q_rad: Option<Vec<f64>>,
+    /// Environment of the planar arm (the paper's surface).
+    #[serde(default)]
+    pub environment: Option<EnvironmentConfig>,
+    /// Environment of a URDF arm: a stiff plane (a table); none: free space.
+    #[serde(default)]
+    pub table: Option<PlaneConfig>,
+    /// Force sensor model (planar arm).
     #[serde(default)]
     pub sensor: SensorConfig,
-    /// Constant force on a static load [N] (the paper's `f_0`; default none).
+    /// Constant force on a static load [N] (the paper's `f_0`; planar arm; default none).
     #[serde(default)]
     pub load_n: [f64; 2],
     /// Study option: torques applied this many cycles late (default 0, at most 16).
@@ -108,6 +120,52 @@ pub struct PlantConfig {
     /// Real-time treatment of the plant thread.
     #[serde(default)]
     pub rt: RtSettings,
+}
+
+/// `[plant.arm]`: the planar two-link arm's parameters (the paper's arm), or an arm from a
+/// URDF file (`urdf = "..."`, `base_link`, `tool_link`, `mass_scale`, ...).
+#[derive(Debug, Clone, PartialEq)]
+pub enum PlantArm {
+    /// The planar two-link arm in the y-z plane.
+    Planar(TwoLinkParams),
+    /// A serial chain from a URDF file; a relative path is taken from the scenario's folder.
+    Urdf(UrdfArmConfig),
+}
+
+impl<'de> Deserialize<'de> for PlantArm {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        use serde::de::Error;
+        // A `urdf` key makes it a URDF arm; each kind then checks its own keys.
+        let v = toml::Value::deserialize(d)?;
+        if v.get("urdf").is_some() {
+            UrdfArmConfig::deserialize(v)
+                .map(PlantArm::Urdf)
+                .map_err(|e| D::Error::custom(format!("(URDF arm) {}", e.message())))
+        } else {
+            TwoLinkParams::deserialize(v)
+                .map(PlantArm::Planar)
+                .map_err(|e| {
+                    D::Error::custom(format!(
+                        "(planar arm; give urdf = \"...\" for an arm from a URDF file) {}",
+                        e.message()
+                    ))
+                })
+        }
+    }
+}
+
+/// What the plant simulates.
+#[derive(Debug, Clone)]
+pub enum PlantKind {
+    /// The paper's planar arm and surface.
+    Planar(SimConfig),
+    /// An arm from a URDF file against an optional table.
+    Urdf {
+        /// The arm (the plant's truth).
+        arm: UrdfArm,
+        /// Start pose, substeps, table.
+        sim: ArmSimConfig,
+    },
 }
 
 /// What the plant reads from a scenario file; the controller's tables are ignored here.
@@ -137,7 +195,7 @@ pub struct ValidatedPlant {
     /// The raw table.
     pub raw: PlantConfig,
     /// The simulator's part.
-    pub sim: SimConfig,
+    pub kind: PlantKind,
     /// Joints of the arm.
     pub dof: usize,
     /// Safe damping per joint.
@@ -153,6 +211,14 @@ pub struct ValidatedPlant {
 }
 
 impl ValidatedPlant {
+    /// The planar arm's simulator config, if the plant is the planar arm.
+    pub fn planar(&self) -> Option<&SimConfig> {
+        match &self.kind {
+            PlantKind::Planar(sim) => Some(sim),
+            PlantKind::Urdf { .. } => None,
+        }
+    }
+
     /// Parses and validates scenario `text` from `file`.
     pub fn from_text(file: &str, text: &str) -> Result<ValidatedPlant, ConfigError> {
         let parsed: PlantFile = parse_toml(file, text)?;
@@ -166,19 +232,93 @@ impl ValidatedPlant {
             u64::from(MAX_SUBSTEPS),
         )
         .map_err(at)?;
-        let sim = SimConfig {
-            period_s: p.period_s,
-            substeps: p.substeps,
-            arm: p.arm,
-            environment: p.environment,
-            start: p.start,
-            sensor: p.sensor,
-            load_n: p.load_n,
-            torque_delay_cycles: p.torque_delay_cycles,
-            sensor_delay_cycles: p.sensor_delay_cycles,
+        let (kind, dof) = match &p.arm {
+            PlantArm::Planar(params) => {
+                let need = |key: &str| {
+                    ConfigError::new(
+                        file,
+                        format!("plant.{key}"),
+                        "missing: the planar arm needs [plant.start] (tip_m, elbow) and [plant.environment]",
+                    )
+                };
+                if p.start_q_rad.is_some() || p.table.is_some() {
+                    return Err(ConfigError::new(
+                        file,
+                        if p.table.is_some() {
+                            "plant.table"
+                        } else {
+                            "plant.start_q_rad"
+                        },
+                        "is for an arm from a URDF file; the planar arm takes [plant.start] and [plant.environment]",
+                    ));
+                }
+                let sim = SimConfig {
+                    period_s: p.period_s,
+                    substeps: p.substeps,
+                    arm: *params,
+                    environment: p.environment.ok_or_else(|| need("environment"))?,
+                    start: p.start.ok_or_else(|| need("start"))?,
+                    sensor: p.sensor,
+                    load_n: p.load_n,
+                    torque_delay_cycles: p.torque_delay_cycles,
+                    sensor_delay_cycles: p.sensor_delay_cycles,
+                };
+                sim.validate().map_err(at)?;
+                (PlantKind::Planar(sim), 2)
+            }
+            PlantArm::Urdf(urdf) => {
+                let wrong = |key: &str| {
+                    ConfigError::new(
+                        file,
+                        format!("plant.{key}"),
+                        "is for the planar arm; an arm from a URDF file takes start_q_rad and an optional [plant.table]",
+                    )
+                };
+                if p.start.is_some() {
+                    return Err(wrong("start"));
+                }
+                if p.environment.is_some() {
+                    return Err(wrong("environment"));
+                }
+                if p.load_n != [0.0; 2] {
+                    return Err(wrong("load_n"));
+                }
+                if p.sensor != SensorConfig::default() {
+                    return Err(ConfigError::new(
+                        file,
+                        "plant.sensor",
+                        "the sensor model is not available for URDF arms yet (their wrench is ideal): remove [plant.sensor]",
+                    ));
+                }
+                if p.torque_delay_cycles != 0 || p.sensor_delay_cycles != 0 {
+                    return Err(ConfigError::new(
+                        file,
+                        "plant.torque_delay_cycles",
+                        "the delay study options are available for the planar arm only: remove them",
+                    ));
+                }
+                let base = Path::new(file).parent().unwrap_or(Path::new("."));
+                let arm = UrdfArm::load(urdf, base)
+                    .map_err(|e| ConfigError::new(file, "plant.arm", e.to_string()))?;
+                let sim = ArmSimConfig {
+                    period_s: p.period_s,
+                    substeps: p.substeps,
+                    start_q_rad: p.start_q_rad.clone().ok_or_else(|| {
+                        ConfigError::new(
+                            file,
+                            "plant.start_q_rad",
+                            "missing: give the arm's start pose, one position per joint [rad]",
+                        )
+                    })?,
+                    plane: p.table.clone(),
+                };
+                // Builds the simulator once to validate the start pose, the plane and the
+                // integration step against the arm.
+                crate::physics::ArmSim::new(arm.clone(), &sim).map_err(at)?;
+                let dof = arm.dof();
+                (PlantKind::Urdf { arm, sim }, dof)
+            }
         };
-        sim.validate().map_err(at)?;
-        let dof = 2;
         let b = &p.bridge;
         let bt = |e: KeyError| e.in_file(file, "plant.bridge");
         check::count("hold_cycles", b.hold_cycles, 0, 1_000_000).map_err(bt)?;
@@ -218,7 +358,7 @@ impl ValidatedPlant {
             safe_damping,
             tau_max_nm,
             tau_step_max_nm: rate.map(|r| r * p.period_s),
-            sim,
+            kind,
             raw: p,
             file: file.to_string(),
         })
@@ -234,7 +374,10 @@ mod tests {
         let v = ValidatedPlant::from_text("paper", PAPER_SCENARIO).unwrap();
         assert_eq!(v.raw.clock, Clock::Realtime);
         assert_eq!(v.period_ns, 1_000_000);
-        assert_eq!(v.sim, SimConfig::paper());
+        let PlantKind::Planar(sim) = &v.kind else {
+            panic!("the paper's plant is the planar arm");
+        };
+        assert_eq!(*sim, SimConfig::paper());
     }
 
     #[test]

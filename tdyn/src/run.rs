@@ -313,7 +313,11 @@ pub fn run(args: &RunArgs, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
             .ok()
             .map(|(s, _)| s)
     });
-    let env = &plan.plant.sim.environment;
+    let env = &plan
+        .plant
+        .planar()
+        .ok_or_else(|| anyhow::anyhow!("the results of a URDF arm's run are not reported yet"))?
+        .environment;
     report::write_csv(&record, env, &dir.join("run.csv"))?;
     let phases = phases_of(&plan.ctrl);
     let physics = report::physics_figures(&record, env, &phases);

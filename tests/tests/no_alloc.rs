@@ -101,7 +101,7 @@ fn real_controller_and_plant_loops_never_allocate() {
                 stop,
                 republish_ns: 100_000_000,
             };
-            let mut backend = SimBackend::new(Sim::new(&plant.sim).unwrap());
+            let mut backend = SimBackend::new(Sim::new(plant.planar().unwrap()).unwrap());
             let mut lp = BridgeLoop::start(&backend, &opts).unwrap();
             for _ in 0..WARM_UP {
                 assert!(lp.cycle(&mut backend));

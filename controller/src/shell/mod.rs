@@ -274,10 +274,7 @@ impl<'a> ControllerLoop<'a> {
                     tick: tick.name().to_string(),
                     plant_lockstep: lockstep,
                     dof: sh.dof,
-                    axes: crate::config::PLANAR2_AXES
-                        .iter()
-                        .map(|a| a.to_string())
-                        .collect(),
+                    axes: cfg.axis_names.iter().map(|a| a.to_string()).collect(),
                 },
             )?),
             None => None,

@@ -6,13 +6,16 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
+use tdyn_plant_sim::arm_backend::ArmBackend;
+use tdyn_plant_sim::bridge::Backend;
 use tdyn_plant_sim::bridge::{self, RunnerOptions};
-use tdyn_plant_sim::config::{Clock, PAPER_SCENARIO, ValidatedPlant};
-use tdyn_plant_sim::physics::Sim;
+use tdyn_plant_sim::config::{Clock, PAPER_SCENARIO, PlantKind, ValidatedPlant};
+use tdyn_plant_sim::physics::{ArmSim, Sim};
 use tdyn_plant_sim::sim_backend::SimBackend;
 use tdyn_protocol::BusConfig;
 
-/// The tdyn plant simulator: the paper's two-link arm and its stiff environment, publishing
+/// The tdyn plant simulator: the paper's two-link arm and its stiff environment (or an arm
+/// from a URDF file against a stiff table), publishing
 /// joint_state and force_sensor and applying joint_torque over iceoryx2. It stands in for a
 /// bridge to real drives.
 ///
@@ -59,12 +62,22 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    let sim = match Sim::new(&cfg.sim) {
-        Ok(s) => s,
-        Err(e) => {
-            tracing::error!("{}", e.in_file(&file, "plant"));
-            return ExitCode::from(2);
-        }
+    // Built before anything else runs, so a bad arm or start fails with exit 2.
+    let mut backend: Box<dyn Backend> = match &cfg.kind {
+        PlantKind::Planar(sim) => match Sim::new(sim) {
+            Ok(s) => Box::new(SimBackend::new(s)),
+            Err(e) => {
+                tracing::error!("{}", e.in_file(&file, "plant"));
+                return ExitCode::from(2);
+            }
+        },
+        PlantKind::Urdf { arm, sim } => match ArmSim::new(arm.clone(), sim) {
+            Ok(s) => Box::new(ArmBackend::new(s)),
+            Err(e) => {
+                tracing::error!("{}", e.in_file(&file, "plant"));
+                return ExitCode::from(2);
+            }
+        },
     };
     if args.check {
         println!("{file}: plant configuration is valid");
@@ -98,7 +111,6 @@ fn main() -> ExitCode {
         stop,
         republish_ns: 100_000_000,
     };
-    let mut backend = SimBackend::new(sim);
     match bridge::run(&mut backend, &opts) {
         Ok(summary) => {
             if let Some(path) = &args.summary {

@@ -39,3 +39,21 @@ pub trait Backend {
     /// real drive holds its pose until one does (a simulator keeps the arm where it is).
     fn hold(&mut self);
 }
+
+impl<B: Backend + ?Sized> Backend for Box<B> {
+    fn dof(&self) -> usize {
+        (**self).dof()
+    }
+    fn simulated(&self) -> bool {
+        (**self).simulated()
+    }
+    fn read(&mut self) -> Reading {
+        (**self).read()
+    }
+    fn apply(&mut self, tau_nm: &[f64; MAX_DOF]) {
+        (**self).apply(tau_nm)
+    }
+    fn hold(&mut self) {
+        (**self).hold()
+    }
+}

@@ -424,6 +424,14 @@ impl<A: Arm> ArmSim<A> {
         }
     }
 
+    /// Lets one period pass with the arm on its brakes: it does not move and no torque is
+    /// applied (a real drive holds its pose until a controller commands it).
+    pub fn hold(&mut self) {
+        self.steps += 1;
+        self.qd = Joints::zeros();
+        self.tau = Joints::zeros();
+    }
+
     /// Accelerations and contact wrench at state `(q, qd)` under torque `tau` (entries `>= dof`
     /// are ignored): `M qdd = tau - bias + Jv^T n lambda`. A mass matrix that is not positive
     /// definite (impossible for a validated arm) gives NaN accelerations, which
