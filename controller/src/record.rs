@@ -42,6 +42,9 @@ pub struct RecordRow {
     pub x_d_m: [f64; MAX_AXES],
     /// Sensed force per task axis [N or N m].
     pub f_n: [f64; MAX_AXES],
+    /// The sensed wrench as the law used it: force [N] then moment [N m] about the tool
+    /// origin, world axes.
+    pub wrench_world: [f64; 6],
     /// Desired force per task axis [N or N m].
     pub f_d_n: [f64; MAX_AXES],
     /// Published torque [N m].

@@ -29,7 +29,7 @@ use tracing::{info, warn};
 use crate::config::{Tick, Validated};
 use crate::core::safety::SafeReason;
 use crate::core::tracker::{Arrivals, Clocking, InputTracker, TrackerConfig};
-use crate::core::types::{Mode, StateSample};
+use crate::core::types::{Mode, StateSample, WrenchSample};
 use crate::core::{ControllerCore, CycleInput, CycleOutput};
 use crate::record::{LoopSummary, RecordHeader, RecordRow, RecordSink, RecordWriter};
 use events::EventLogger;
@@ -421,7 +421,7 @@ impl<'a> ControllerLoop<'a> {
         let trace = self.trace(&out, cmd.seq, wire_flags);
         self.ports.publish_trace(&trace);
         if let Some((_, sink)) = &mut self.record {
-            sink.push(row(&out, state, wire_flags));
+            sink.push(row(&out, state, self.tracker.good_force(), wire_flags));
         }
         if self.ports.bus_errors() > 0 && !self.bus_errors_logged {
             events::push(ring, events::BUS_ERROR, 0, self.cycle);
@@ -659,8 +659,11 @@ fn check_found(cfg: &Validated, found: &Found, service: &str) -> Result<(), RunE
     Ok(())
 }
 
-fn row(out: &CycleOutput, state: &StateSample, flags: u32) -> RecordRow {
+fn row(out: &CycleOutput, state: &StateSample, force: &WrenchSample, flags: u32) -> RecordRow {
+    let [fx, fy, fz] = force.force_n;
+    let [mx, my, mz] = force.moment_nm;
     RecordRow {
+        wrench_world: [fx, fy, fz, mx, my, mz],
         t_s: out.t_s,
         state_seq: state.seq,
         mode: mode_to_wire(out.mode) as u8,
