@@ -93,7 +93,8 @@ pub struct LoopSummary {
     pub plant_restarts: u64,
     /// Publishes and waits that failed.
     pub bus_errors: u64,
-    /// The task ended in run mode (it never ran, or ended in safe mode: false).
+    /// The task ran to its end, ended in run mode, and spent at most
+    /// `controller.watchdog.max_safe_share` of its cycles in safe mode.
     pub completed_in_run: bool,
     /// Wake-up latency.
     pub wake_latency: Figures,
@@ -258,7 +259,7 @@ impl RecordWriter {
         let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
         let done = stop.clone();
         let thread = std::thread::Builder::new()
-            .name("tdyn-ctrl-record".into())
+            .name("tdyn-ctrl-rec".into())
             .spawn(move || -> Result<BufWriter<std::fs::File>, String> {
                 loop {
                     let finished = done.load(std::sync::atomic::Ordering::Acquire);

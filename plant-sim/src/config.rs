@@ -161,8 +161,8 @@ pub enum PlantKind {
     Planar(SimConfig),
     /// An arm from a URDF file against an optional table.
     Urdf {
-        /// The arm (the plant's truth).
-        arm: UrdfArm,
+        /// The arm (the plant's truth), boxed: it is large and built once.
+        arm: Box<UrdfArm>,
         /// Start pose, substeps, table.
         sim: ArmSimConfig,
     },
@@ -310,13 +310,19 @@ impl ValidatedPlant {
                             "missing: give the arm's start pose, one position per joint [rad]",
                         )
                     })?,
-                    plane: p.table.clone(),
+                    plane: p.table,
                 };
                 // Builds the simulator once to validate the start pose, the plane and the
                 // integration step against the arm.
                 crate::physics::ArmSim::new(arm.clone(), &sim).map_err(at)?;
                 let dof = arm.dof();
-                (PlantKind::Urdf { arm, sim }, dof)
+                (
+                    PlantKind::Urdf {
+                        arm: Box::new(arm),
+                        sim,
+                    },
+                    dof,
+                )
             }
         };
         let b = &p.bridge;

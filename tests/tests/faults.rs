@@ -150,7 +150,14 @@ fn plant_killed_controller_goes_safe_within_stale_window_and_resumes_with_new_pl
         "plant2",
         plant_cmd(&sb, &scenario, &["--clock", "realtime"]),
     );
-    wait_exit_ok(&mut ctrl);
+    // A second of the task in safe mode: it did not complete in run mode, and says so.
+    let st = ctrl.wait(SAFETY);
+    assert_eq!(st.code(), Some(5), "controller:\n{}", ctrl.log());
+    assert!(
+        ctrl.log().contains("did not complete in run mode"),
+        "{}",
+        ctrl.log()
+    );
     assert!(
         plant2.running(),
         "the new plant did not keep running on the dead plant's prefix:\n{}",

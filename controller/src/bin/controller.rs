@@ -16,7 +16,8 @@ use tdyn_protocol::BusConfig;
 /// Exit codes: 0 done (or stopped by ctrl-c), 2 bad configuration (or a plant whose start
 /// the configuration refuses), 3 no plant, 4 bus or peer error (another controller runs on
 /// the prefix, the plant was lost or obeys another controller), 5 the task did not complete
-/// in run mode (it ended in safe mode).
+/// in run mode (it ended in safe mode, or spent more than controller.watchdog.max_safe_share
+/// of its cycles there).
 #[derive(Debug, Parser)]
 #[command(name = "controller", version)]
 struct Args {
@@ -87,10 +88,11 @@ fn main() -> ExitCode {
         Ok(outcome) if outcome.stopped || outcome.summary.completed_in_run => ExitCode::SUCCESS,
         Ok(outcome) => {
             tracing::error!(
-                "the task did not complete in run mode: {} safe-mode entries, {} of {} cycles in safe mode; see the log above for the reasons",
+                "the task did not complete in run mode: {} safe-mode entries, {} of {} cycles in safe mode (controller.watchdog.max_safe_share allows a share of {}); see the log above for the reasons",
                 outcome.summary.safe_entries,
                 outcome.summary.safe_cycles,
-                outcome.summary.cycles
+                outcome.summary.cycles,
+                cfg.shell.max_safe_share
             );
             ExitCode::from(5)
         }

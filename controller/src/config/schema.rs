@@ -114,6 +114,9 @@ pub struct WatchdogConfig {
     /// No joint state at all for this long ends a task run with exit code 4 (the plant is
     /// lost); with `--forever` the controller stays in safe mode and waits for a plant [s].
     pub plant_lost_s: f64,
+    /// Largest share of the task's cycles in safe mode for the task to count as completed in
+    /// run mode (exit 0); beyond it, or ending in safe mode, the controller exits 5.
+    pub max_safe_share: f64,
     /// Largest |q| accepted [rad], per joint.
     pub q_limit_rad: Vec<f64>,
     /// Largest |qd| accepted [rad/s], per joint.
@@ -129,6 +132,7 @@ impl Default for WatchdogConfig {
             recover_cycles: 50,
             lockstep_timeout_s: 2.0,
             plant_lost_s: 5.0,
+            max_safe_share: 0.05,
             q_limit_rad: vec![2.0 * std::f64::consts::PI; 2],
             qd_limit_rad_s: vec![20.0; 2],
             f_limit_n: vec![5000.0; 2],

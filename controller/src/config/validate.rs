@@ -51,6 +51,8 @@ pub struct ShellSettings {
     pub lockstep_timeout_ns: u64,
     /// No state for this long ends a task run [ns].
     pub plant_lost_ns: u64,
+    /// Largest share of cycles in safe mode of a task completed in run mode.
+    pub max_safe_share: f64,
     /// Real-time treatment of the loop thread.
     pub rt: RtSettings,
     /// Joints the plant must have.
@@ -58,6 +60,8 @@ pub struct ShellSettings {
 }
 
 /// The arm the controller models and the law that runs on it.
+// Built once per process and never moved in the loop: variant sizes do not matter.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 pub enum ArmSpec {
     /// The paper's planar two-link arm with its square law (task axes y, z).
@@ -69,10 +73,10 @@ pub enum ArmSpec {
     },
     /// An arm from a URDF file with the Cartesian law on up to six axes.
     Urdf {
-        /// The model.
-        arm: UrdfArm,
-        /// The law's validated settings.
-        settings: CartesianSettings,
+        /// The model, boxed: it is large and built once.
+        arm: Box<UrdfArm>,
+        /// The law's validated settings (boxed with the arm: large, built once).
+        settings: Box<CartesianSettings>,
         /// The force axes' target dynamics, for the start-up stability check at the pose the
         /// plant reports.
         axes: Vec<(CartesianAxis, AxisConfig)>,
@@ -151,6 +155,14 @@ impl Validated {
         )
         .map_err(at(wd))?;
         check::within("plant_lost_s", w.plant_lost_s, 1e-3, 86_400.0, "s").map_err(at(wd))?;
+        check::within(
+            "max_safe_share",
+            w.max_safe_share,
+            0.0,
+            1.0,
+            "(a share of the cycles)",
+        )
+        .map_err(at(wd))?;
         if w.plant_lost_s < w.lockstep_timeout_s {
             return Err(ConfigError::new(
                 file,
@@ -285,6 +297,7 @@ impl Validated {
                 status_every_cycles: c.status_every_cycles,
                 lockstep_timeout_ns: secs(w.lockstep_timeout_s),
                 plant_lost_ns: secs(w.plant_lost_s),
+                max_safe_share: w.max_safe_share,
                 rt: c.rt.clone(),
                 dof,
             },
@@ -303,11 +316,9 @@ impl Validated {
     pub fn build_law(&self, q_start_rad: &JointArray) -> Box<dyn Law> {
         match &self.arm {
             ArmSpec::Planar { model, law } => Box::new(PlanarLaw::new(*model, law.clone())),
-            ArmSpec::Urdf { arm, settings, .. } => Box::new(CartesianLaw::new(
-                Box::new(arm.clone()),
-                *settings,
-                q_start_rad,
-            )),
+            ArmSpec::Urdf { arm, settings, .. } => {
+                Box::new(CartesianLaw::new(arm.clone(), **settings, q_start_rad))
+            }
         }
     }
 
@@ -435,8 +446,8 @@ fn urdf_parts(
         .collect();
     Ok((
         ArmSpec::Urdf {
-            arm,
-            settings,
+            arm: Box::new(arm),
+            settings: Box::new(settings),
             axes: force_axes,
         },
         names,

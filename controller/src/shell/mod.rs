@@ -579,7 +579,9 @@ impl<'a> ControllerLoop<'a> {
             foreign_samples: counts.foreign_samples,
             plant_restarts: counts.plant_restarts,
             bus_errors: self.ports.bus_errors(),
-            completed_in_run: end == End::TaskDone && self.last_mode == Mode::Run,
+            completed_in_run: end == End::TaskDone
+                && self.last_mode == Mode::Run
+                && sup.safe_cycles() as f64 <= self.cfg.shell.max_safe_share * self.cycle as f64,
             wake_latency,
             compute,
             slack,

@@ -71,7 +71,7 @@ fn main() -> ExitCode {
                 return ExitCode::from(2);
             }
         },
-        PlantKind::Urdf { arm, sim } => match ArmSim::new(arm.clone(), sim) {
+        PlantKind::Urdf { arm, sim } => match ArmSim::new((**arm).clone(), sim) {
             Ok(s) => Box::new(ArmBackend::new(s)),
             Err(e) => {
                 tracing::error!("{}", e.in_file(&file, "plant"));

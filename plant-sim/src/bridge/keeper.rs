@@ -81,6 +81,8 @@ pub struct KeeperCounts {
     /// Largest change of the applied torque from one period to the next while a controller's
     /// command was applied (fresh or held), over all joints [N m].
     pub max_command_step_nm: f64,
+    /// Largest |torque| applied to any joint [N m].
+    pub max_abs_torque_nm: f64,
 }
 
 /// The keeper.
@@ -199,9 +201,11 @@ impl TorqueKeeper {
             Apply::Brake
         } else if self.safe {
             self.counts.safe_cycles += 1;
+            // A drive's braking torque is bounded by what it can give, like any other.
             let mut tau = [0.0; MAX_DOF];
             for i in 0..self.cfg.dof {
-                tau[i] = -self.cfg.safe_damping[i] * qd[i];
+                let max = self.cfg.tau_max_nm[i];
+                tau[i] = (-self.cfg.safe_damping[i] * qd[i]).clamp(-max, max);
             }
             Apply::Torque(tau)
         } else {
@@ -217,6 +221,10 @@ impl TorqueKeeper {
                 .fold(0.0, f64::max);
             self.counts.max_command_step_nm = self.counts.max_command_step_nm.max(step);
         }
+        let peak = tau[..self.cfg.dof]
+            .iter()
+            .fold(0.0_f64, |m, t| m.max(t.abs()));
+        self.counts.max_abs_torque_nm = self.counts.max_abs_torque_nm.max(peak);
         self.applied = tau;
         (apply, ev)
     }

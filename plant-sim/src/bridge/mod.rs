@@ -94,6 +94,8 @@ pub struct PlantSummary {
     /// Largest change of the applied torque between two periods while a controller's command
     /// was applied [N m].
     pub max_command_step_nm: f64,
+    /// Largest |torque| applied to any joint [N m].
+    pub max_abs_torque_nm: f64,
     /// Publishes, receives and waits that failed.
     pub bus_errors: u64,
     /// End to end: plant stamp of state k to the plant holding the torque answering k.
@@ -370,6 +372,7 @@ impl<'a> BridgeLoop<'a> {
             saturated_torques: c.saturated,
             rate_limited_torques: c.rate_limited,
             max_command_step_nm: c.max_command_step_nm,
+            max_abs_torque_nm: c.max_abs_torque_nm,
             bus_errors: self.ports.bus_errors(),
             end_to_end: status.end_to_end,
             wake_latency: status.wake_latency,
