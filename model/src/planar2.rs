@@ -32,13 +32,17 @@ use crate::{JointVec, Manipulator, Mat, TaskVec};
 #[serde(deny_unknown_fields)]
 pub struct TwoLinkParams {
     /// Joint-to-joint (or joint-to-tip) length of each link \[m\], > 0.
+    #[serde(deserialize_with = "tdyn_scenario::exact::array")]
     pub link_length_m: [f64; 2],
     /// Distance of each link's centroid from its proximal joint, along the link \[m\], in
     /// `[0, link_length_m]`.
+    #[serde(deserialize_with = "tdyn_scenario::exact::array")]
     pub com_m: [f64; 2],
     /// Mass of each link \[kg\], >= 0.
+    #[serde(deserialize_with = "tdyn_scenario::exact::array")]
     pub mass_kg: [f64; 2],
     /// Moment of inertia of each link about its centroid, normal to the plane [kg m^2], >= 0.
+    #[serde(deserialize_with = "tdyn_scenario::exact::array")]
     pub inertia_kgm2: [f64; 2],
     /// Magnitude of gravity [m/s^2], >= 0; it acts along `-z`.
     pub gravity_mps2: f64,

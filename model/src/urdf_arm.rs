@@ -44,6 +44,7 @@ pub struct UrdfArmConfig {
     pub tool_link: String,
     /// Gravitational acceleration in world axes [m/s^2].
     #[serde(default = "default_gravity")]
+    #[serde(deserialize_with = "tdyn_scenario::exact::array")]
     pub gravity_mps2: [f64; 3],
     /// Rotor inertia of each joint, added to the mass matrix's diagonal [kg m^2, or kg for a
     /// prismatic joint], >= 0. Empty: none.
@@ -60,9 +61,11 @@ pub struct UrdfArmConfig {
     pub mass_scale: Vec<f64>,
     /// Position of the URDF root in the world \[m\]. Default: the origin.
     #[serde(default)]
+    #[serde(deserialize_with = "tdyn_scenario::exact::array")]
     pub base_xyz_m: [f64; 3],
     /// Orientation of the URDF root in the world, roll-pitch-yaw as in URDF \[rad\].
     #[serde(default)]
+    #[serde(deserialize_with = "tdyn_scenario::exact::array")]
     pub base_rpy_rad: [f64; 3],
 }
 

@@ -108,6 +108,7 @@ pub struct PlantConfig {
     pub sensor: SensorConfig,
     /// Constant force on a static load [N] (the paper's `f_0`; planar arm; default none).
     #[serde(default)]
+    #[serde(deserialize_with = "tdyn_scenario::exact::array")]
     pub load_n: [f64; 2],
     /// Study option: torques applied this many cycles late (default 0, at most 16).
     #[serde(default)]

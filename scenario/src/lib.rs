@@ -12,6 +12,7 @@
 #![warn(missing_docs)]
 
 pub mod check;
+pub mod exact;
 pub mod file;
 
 use std::path::Path;

@@ -221,3 +221,185 @@ fn unstable_compensator_is_refused_with_its_roots_unless_allowed() {
     );
     assert!(String::from_utf8_lossy(&o.stdout).contains("configuration is valid"));
 }
+
+/// Values that each pass on their own but cannot work together, values that would hang or
+/// exhaust a process, and paths that cannot work: every case is refused at start with exit 2
+/// and a message naming the key (or the flag), by the binary that reads it. Each case runs
+/// with a safety timeout only; what is asserted is the code and the message.
+#[test]
+fn bad_input_table_is_refused_at_start_with_exit_2_naming_the_key() {
+    let sb = Sandbox::new("bad_table");
+    let paper = paper_scenario();
+    let fifo = sb.dir.join("fifo.toml");
+    let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+    // SAFETY: a valid NUL-terminated path.
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+    let edit = |old: &str, new: &str| {
+        assert!(paper.contains(old), "fixture: {old:?}");
+        paper.replacen(old, new, 1)
+    };
+    // (name, binary, scenario text, extra args, what the message must contain)
+    let cases: Vec<(&str, &str, String, Vec<String>, &str)> = vec![
+        (
+            "task out of reach",
+            "controller",
+            edit("to_m = 2.95", "to_m = 4.5"),
+            vec![],
+            "task.position",
+        ),
+        (
+            "task starts out of reach",
+            "controller",
+            edit("start_x_m = [2.05, 0.0]", "start_x_m = [5.0, 0.0]"),
+            vec![],
+            "task.start_x_m",
+        ),
+        (
+            "periods differ",
+            "controller",
+            edit(
+                "period_s = 0.001            # state publish period",
+                "period_s = 0.002            # state publish period",
+            ),
+            vec![],
+            "plant.period_s",
+        ),
+        (
+            "start pose beyond the watchdog",
+            "controller",
+            edit(
+                "q_limit_rad = [6.2832, 6.2832]",
+                "q_limit_rad = [6.2832, 1.0]",
+            ),
+            vec![],
+            "plant.start.tip_m",
+        ),
+        (
+            "segment past the end",
+            "controller",
+            edit("duration_s = 6.0", "duration_s = 4.8"),
+            vec![],
+            ".end_s",
+        ),
+        (
+            "empty h_num",
+            "controller",
+            edit("h_num = [0.0640, 2.5600, 25.600]", "h_num = []"),
+            vec![],
+            "controller.axes.z.h_num",
+        ),
+        (
+            "more values than joints",
+            "controller",
+            edit(
+                "\ndamping_nms_per_rad = [60.0, 60.0]",
+                "\ndamping_nms_per_rad = [60.0, 60.0, 60.0]",
+            ),
+            vec![],
+            "controller.safe.damping_nms_per_rad",
+        ),
+        (
+            "extreme stiffness",
+            "controller",
+            edit(
+                "stiffness_n_per_m = 1.0e6\ndamping_ns_per_m = 0.0\nmass_kg = 0.0\n\n[controller.watchdog]",
+                "stiffness_n_per_m = 1.0e300\ndamping_ns_per_m = 0.0\nmass_kg = 0.0\n\n[controller.watchdog]",
+            ),
+            vec![],
+            "controller.expected_environment.stiffness_n_per_m",
+        ),
+        (
+            "endless task",
+            "controller",
+            edit("duration_s = 6.0", "duration_s = 1e300"),
+            vec![],
+            "scenario.duration_s",
+        ),
+        (
+            "substeps in the billions",
+            "plant-sim",
+            edit("substeps = 10", "substeps = 4000000000"),
+            vec![],
+            "plant.substeps",
+        ),
+        (
+            "plant limits per joint",
+            "plant-sim",
+            edit(
+                "tau_max_nm = [1500.0, 1500.0]   # the plant's own",
+                "tau_max_nm = [1500.0, 1500.0, 1.0]   # the plant's own",
+            ),
+            vec![],
+            "plant.bridge.tau_max_nm",
+        ),
+        (
+            "sensor values per axis",
+            "plant-sim",
+            edit(
+                "force_bias_n = [0.0, 0.0]",
+                "force_bias_n = [0.0, 0.0, 1.0]",
+            ),
+            vec![],
+            "expected exactly 2 values",
+        ),
+    ];
+    let mut file_cases: Vec<(&str, &str, Option<String>, Vec<String>, &str)> = cases
+        .into_iter()
+        .map(|(n, b, t, a, w)| (n, b, Some(t), a, w))
+        .collect();
+    for bin in ["controller", "plant-sim"] {
+        file_cases.push((
+            "scenario is /dev/zero",
+            bin,
+            None,
+            vec!["--scenario".into(), "/dev/zero".into()],
+            "not a regular file",
+        ));
+        file_cases.push((
+            "scenario is a FIFO",
+            bin,
+            None,
+            vec!["--scenario".into(), fifo.display().to_string()],
+            "not a regular file",
+        ));
+        file_cases.push((
+            "prefix too long for the root",
+            bin,
+            None,
+            vec!["--prefix".into(), "p".repeat(60)],
+            "at most",
+        ));
+    }
+    file_cases.push((
+        "record path unusable",
+        "controller",
+        None,
+        vec![
+            "--record".into(),
+            sb.dir.join("no/such/dir/r.bin").display().to_string(),
+        ],
+        "no/such/dir/r.bin",
+    ));
+    for (i, (name, bin, text, extra, want)) in file_cases.iter().enumerate() {
+        let mut args: Vec<String> = Vec::new();
+        if let Some(text) = text {
+            let path = sb.write(&format!("case{i}.toml"), text);
+            args.extend([
+                "--scenario".to_string(),
+                path.display().to_string(),
+                "--check".into(),
+            ]);
+        }
+        args.extend(extra.iter().cloned());
+        let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+        let t0 = std::time::Instant::now();
+        let (code, err) = stderr_of(&sb, bin, &refs);
+        eprintln!("{name} ({bin}): exit {code} after {:?}", t0.elapsed());
+        assert_eq!(code, 2, "{name} ({bin}): {err}");
+        assert!(
+            err.contains(want),
+            "{name} ({bin}) must name {want:?}: {err}"
+        );
+        assert!(!err.contains("panicked"), "{name}: {err}");
+    }
+}

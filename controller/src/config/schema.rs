@@ -302,6 +302,7 @@ pub struct CartesianConfig {
     pub frame: FrameName,
     /// Reference of the rotation axes' set-points: the tool's orientation at the task's start
     /// (default), or this fixed orientation in the world, roll-pitch-yaw as in URDF [rad].
+    #[serde(default, deserialize_with = "tdyn_scenario::exact::option_array")]
     pub orientation_rpy_rad: Option<[f64; 3]>,
 }
 

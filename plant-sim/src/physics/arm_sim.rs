@@ -32,12 +32,13 @@ use super::{ConfigError, MAX_OMEGA_STEP, SurfaceConfig, require_finite, require_
 pub struct ProfileConfig {
     /// In-plane direction `d` the profile runs along (world axes; normalized on load; must be
     /// normal to the plane's normal).
+    #[serde(deserialize_with = "tdyn_scenario::exact::array")]
     pub direction: [f64; 3],
     /// The profile `z_s(s)` with `s = d . p` \[m\]: added to the plane's height along its normal.
     pub surface: SurfaceConfig,
     /// Where along `d` the plane exists, `[s_min, s_max]` \[m\] (free space elsewhere). Default:
     /// everywhere.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "tdyn_scenario::exact::option_array")]
     pub range_m: Option<[f64; 2]>,
 }
 
@@ -46,6 +47,7 @@ pub struct ProfileConfig {
 #[serde(deny_unknown_fields)]
 pub struct PlaneConfig {
     /// Normal pointing out of the plane into free space (world axes; normalized on load).
+    #[serde(deserialize_with = "tdyn_scenario::exact::array")]
     pub normal: [f64; 3],
     /// The plane is `normal . x = height_m` \[m\].
     pub height_m: f64,

@@ -20,6 +20,7 @@ pub const MAX_OMEGA_STEP: f64 = 0.1;
 #[serde(deny_unknown_fields)]
 pub struct StartConfig {
     /// Tip position `[y, z]` \[m\].
+    #[serde(deserialize_with = "tdyn_scenario::exact::array")]
     pub tip_m: [f64; 2],
     /// Inverse-kinematics branch.
     pub elbow: Elbow,
@@ -57,6 +58,7 @@ pub struct SimConfig {
     /// Constant force the tool exerts on a static load, task axes \[N\] (the paper's force
     /// disturbance `f_0`, Eq. 5): sensed, and felt by the arm as `-J^T f_0`. Default none.
     #[serde(default)]
+    #[serde(deserialize_with = "tdyn_scenario::exact::array")]
     pub load_n: [f64; 2],
     /// Study option: the plant applies the torque it was given this many steps earlier
     /// (default 0; at most [`super::delay::MAX_DELAY_CYCLES`]). Until that many torques came,

@@ -11,8 +11,10 @@ use super::{ConfigError, require_finite, require_non_negative};
 #[serde(deny_unknown_fields, default)]
 pub struct SensorConfig {
     /// Constant offset added to each task axis \[N\].
+    #[serde(deserialize_with = "tdyn_scenario::exact::array")]
     pub force_bias_n: [f64; 2],
     /// Standard deviation of white Gaussian noise on each task axis \[N\], >= 0.
+    #[serde(deserialize_with = "tdyn_scenario::exact::array")]
     pub force_noise_std_n: [f64; 2],
     /// Seed of the noise generator; the same seed gives the same noise sequence.
     pub seed: u64,
