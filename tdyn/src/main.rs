@@ -13,6 +13,7 @@
 //! before there was a result.
 
 mod analyze;
+mod arm_report;
 mod design;
 mod plots;
 mod report;
@@ -39,7 +40,8 @@ struct Cli {
 #[derive(Debug, Subcommand)]
 enum Cmd {
     /// Start plant-sim and controller as two processes on a scenario, show progress, then
-    /// print the result table and write run.csv, summary.json, force.png, trajectory.png.
+    /// print the result table and write run.csv, summary.json, force.png, trajectory.png
+    /// (an arm's run also orientation.png, null_space.png).
     /// Exit codes: 0 done, 2 bad input, 3 no plant, 4 bus or peer error, 5 the run ended in
     /// safe mode, 1 anything else.
     Run(run::RunArgs),
@@ -94,10 +96,9 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Cmd::Run(args) => run::run(&args, stop).map(|outcome| {
             println!("{}", report::table(&outcome.summary));
-            println!(
-                "  files: {d}/run.csv, {d}/summary.json, {d}/force.png, {d}/trajectory.png",
-                d = outcome.out_dir.display()
-            );
+            let d = outcome.out_dir.display();
+            let files: Vec<String> = outcome.files.iter().map(|f| format!("{d}/{f}")).collect();
+            println!("  files: {}", files.join(", "));
             let (lines, code) = run::ending(&outcome);
             for l in lines {
                 println!("{l}");

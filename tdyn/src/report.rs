@@ -1,13 +1,20 @@
-//! What a run shows: `run.csv`, the figures of `summary.json`, and the result table.
+//! What a run shows: `run.csv`, the figures of `summary.json`, and the result table. The
+//! paper's planar arm here (its `run.csv` and figures, and the surface figures any arm gets over
+//! a profile); an arm's Cartesian task in [`crate::arm_report`].
 
 use std::io::Write;
 use std::path::Path;
 
 use serde::Serialize;
-use tdyn_controller::{LoopSummary, RunRecord};
+use tdyn_controller::config::ArmSpec;
+use tdyn_controller::core::task::Task;
+use tdyn_controller::{LoopSummary, RunRecord, Validated};
 use tdyn_plant_sim::bridge::PlantSummary;
-use tdyn_plant_sim::physics::EnvironmentConfig;
+use tdyn_plant_sim::config::ValidatedPlant;
+use tdyn_plant_sim::physics::{EnvironmentConfig, SurfaceConfig};
 use tdyn_protocol::{ControllerMode, Figures};
+
+use crate::arm_report::{self, ArmContext, ArmFigures};
 
 /// Writes `run.csv`: one row per control cycle. Physics only (no timing columns), so two
 /// lockstep runs give byte-identical files.
@@ -50,8 +57,8 @@ pub fn surface_height(env: &EnvironmentConfig, y_m: f64) -> Option<f64> {
     (y_m >= env.y_min_m && y_m <= env.y_max_m).then(|| env.surface.height_m(y_m))
 }
 
-/// Physics figures of a run (the paper's claims, in numbers).
-#[derive(Debug, Clone, Serialize, Default)]
+/// Physics figures of a run over a surface profile (the paper's claims, in numbers).
+#[derive(Debug, Clone, Serialize, Default, PartialEq)]
 pub struct PhysicsFigures {
     /// First time the tip touches the surface [s].
     pub contact_s: Option<f64>,
@@ -81,7 +88,7 @@ pub struct PhysicsFigures {
 }
 
 /// Times that split the paper task into phases (from the scenario's task).
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Phases {
     /// Force setpoint of the contact phase [N] (negative: pushing down).
     pub f_contact_n: f64,
@@ -91,54 +98,151 @@ pub struct Phases {
     pub liftoff_end_s: f64,
 }
 
-/// Computes the physics figures from the record.
+/// The contact force and the lift-off of the task's force channel `axis` (the normal axis):
+/// the lift-off is its change that ends at `end_s` (the task's last change), found by
+/// stepping back one `period_s` at a time. The planar arm's normal axis is channel 1 (`z`).
+pub fn phases_on_axis(task: &Task, axis: usize, end_s: f64, period_s: f64) -> Phases {
+    let sp0 = task.at(0.0);
+    let end = end_s;
+    if (task.at(end).f_n[axis] - sp0.f_n[axis]).abs() < 1e-9 {
+        // The force setpoint never changes: no lift-off phase.
+        return Phases {
+            f_contact_n: sp0.f_n[axis],
+            liftoff_start_s: f64::INFINITY,
+            liftoff_end_s: 0.0,
+        };
+    }
+    let mut start = end;
+    let step = period_s;
+    let f_end = task.at(end).f_n[axis];
+    while start > 0.0 && (task.at(start - step).f_n[axis] - f_end).abs() > 1e-9 {
+        start -= step;
+        if (task.at(start).f_n[axis] - sp0.f_n[axis]).abs() < 1e-9 {
+            break;
+        }
+    }
+    Phases {
+        f_contact_n: sp0.f_n[axis],
+        liftoff_start_s: start,
+        liftoff_end_s: end,
+    }
+}
+
+/// A surface profile as the figures see it: the level `offset_m + z_s(s)` along the surface's
+/// normal, where the profile coordinate `s` lies within `range_m` (free space elsewhere).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ProfileView {
+    /// The profile `z_s(s)`.
+    pub surface: SurfaceConfig,
+    /// Where the surface exists along `s` [m].
+    pub range_m: (f64, f64),
+    /// Level of the plane the profile sits on [m] (0 for the paper's surface).
+    pub offset_m: f64,
+    /// Sign of a pushing normal force (-1: pushing down on a floor is `f_z < 0`).
+    pub push_sign: f64,
+}
+
+impl ProfileView {
+    /// The paper's environment: the surface over `y_min <= y <= y_max`, pushing is `f_z < 0`.
+    pub fn planar(env: &EnvironmentConfig) -> ProfileView {
+        ProfileView {
+            surface: env.surface,
+            range_m: (env.y_min_m, env.y_max_m),
+            offset_m: 0.0,
+            push_sign: -1.0,
+        }
+    }
+
+    /// Level of the surface at profile coordinate `s`, `None` where there is no surface.
+    pub fn level_m(&self, s_m: f64) -> Option<f64> {
+        (s_m >= self.range_m.0 && s_m <= self.range_m.1)
+            .then(|| self.offset_m + self.surface.height_m(s_m))
+    }
+}
+
+/// One row as the surface figures see it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackRow {
+    /// Task time [s].
+    pub t_s: f64,
+    /// Profile coordinate of the tool [m] (`y` for the paper).
+    pub along_m: f64,
+    /// Height of the tool along the surface's normal [m].
+    pub height_m: f64,
+    /// Sensed normal force [N].
+    pub f_n: f64,
+    /// Desired normal force [N].
+    pub f_d_n: f64,
+}
+
+/// Computes the paper's figures from the planar arm's record.
 pub fn physics_figures(record: &RunRecord, env: &EnvironmentConfig, ph: &Phases) -> PhysicsFigures {
-    let rows = &record.rows;
+    let rows: Vec<TrackRow> = record
+        .rows
+        .iter()
+        .map(|r| TrackRow {
+            t_s: r.t_s,
+            along_m: r.x_m[0],
+            height_m: r.x_m[1],
+            f_n: r.f_n[1],
+            f_d_n: r.f_d_n[1],
+        })
+        .collect();
+    let mut fig = surface_figures(&rows, &ProfileView::planar(env), ph);
+    if let Some(last) = record.rows.last() {
+        fig.final_z_m = last.x_m[1];
+        fig.final_z_d_m = last.x_d_m[1];
+        fig.final_position_error_m =
+            ((last.x_d_m[0] - last.x_m[0]).powi(2) + (last.x_d_m[1] - last.x_m[1]).powi(2)).sqrt();
+    }
+    fig
+}
+
+/// Largest value, `None` for none.
+pub fn max_of(it: impl Iterator<Item = f64>) -> Option<f64> {
+    it.fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))))
+}
+
+/// The force figures over a surface profile (the final position is the caller's).
+pub fn surface_figures(rows: &[TrackRow], view: &ProfileView, ph: &Phases) -> PhysicsFigures {
     let mut fig = PhysicsFigures::default();
-    let Some(last) = rows.last() else { return fig };
-    fig.final_z_m = last.x_m[1];
-    fig.final_z_d_m = last.x_d_m[1];
-    fig.final_position_error_m =
-        ((last.x_d_m[0] - last.x_m[0]).powi(2) + (last.x_d_m[1] - last.x_m[1]).powi(2)).sqrt();
     // Contact: a pushing force while the tip is at or below the surface (a static load alone
     // also gives a force, but not there).
     let contact = rows
         .iter()
         .find(|r| {
-            r.f_n[1] < 0.0 && surface_height(env, r.x_m[0]).is_some_and(|zs| r.x_m[1] <= zs + 1e-6)
+            r.f_n * view.push_sign > 0.0
+                && view
+                    .level_m(r.along_m)
+                    .is_some_and(|zs| r.height_m <= zs + 1e-6)
         })
         .map(|r| r.t_s);
     fig.contact_s = contact;
     // Relative errors only mean something against a real force setpoint.
     let fd = ph.f_contact_n.abs();
     let rel = |e: f64| (fd > 1.0).then_some(e / fd);
-    let s = &env.surface;
-    let err = |r: &tdyn_controller::RecordRow| (r.f_n[1] - r.f_d_n[1]).abs();
-    let max_of = |it: &mut dyn Iterator<Item = f64>| {
-        it.fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))))
-    };
+    let s = &view.surface;
+    let err = |r: &TrackRow| (r.f_n - r.f_d_n).abs();
     if let Some(tc) = contact {
         fig.impact_peak_n = rows
             .iter()
             .filter(|r| r.t_s >= tc && r.t_s <= tc + 0.5)
-            .map(|r| r.f_n[1].abs())
+            .map(|r| r.f_n.abs())
             .fold(0.0, f64::max);
         let before = max_of(
-            &mut rows
-                .iter()
+            rows.iter()
                 .filter(|r| {
-                    r.t_s >= tc + 0.5 && r.x_m[0] < s.step_start_y_m && r.t_s < ph.liftoff_start_s
+                    r.t_s >= tc + 0.5 && r.along_m < s.step_start_y_m && r.t_s < ph.liftoff_start_s
                 })
                 .map(err),
         );
         fig.settled_error_before_n = before;
         fig.settled_error_before_rel = before.and_then(rel);
         let on_slope = max_of(
-            &mut rows
-                .iter()
+            rows.iter()
                 .filter(|r| {
-                    r.x_m[0] >= s.step_start_y_m
-                        && r.x_m[0] <= s.step_end_y_m
+                    r.along_m >= s.step_start_y_m
+                        && r.along_m <= s.step_end_y_m
                         && r.t_s < ph.liftoff_start_s
                 })
                 .map(err),
@@ -147,12 +251,11 @@ pub fn physics_figures(record: &RunRecord, env: &EnvironmentConfig, ph: &Phases)
         fig.slope_worst_error_rel = on_slope.and_then(rel);
         let left_slope = rows
             .iter()
-            .find(|r| r.x_m[0] > s.step_end_y_m)
+            .find(|r| r.along_m > s.step_end_y_m)
             .map(|r| r.t_s);
         if let Some(tl) = left_slope {
             let after = max_of(
-                &mut rows
-                    .iter()
+                rows.iter()
                     .filter(|r| r.t_s >= tl + 0.5 && r.t_s < ph.liftoff_start_s)
                     .map(err),
             );
@@ -161,12 +264,64 @@ pub fn physics_figures(record: &RunRecord, env: &EnvironmentConfig, ph: &Phases)
         }
     }
     fig.force_after_liftoff_n = max_of(
-        &mut rows
-            .iter()
+        rows.iter()
             .filter(|r| r.t_s >= ph.liftoff_end_s)
-            .map(|r| r.f_n[1].abs()),
+            .map(|r| r.f_n.abs()),
     );
     fig
+}
+
+/// Which report a run gets, chosen by both sides' configurations: the paper's planar arm
+/// against the paper's planar plant keeps the paper's `run.csv` and figures; every other pair
+/// (an arm from a URDF file on either side) gets the arm report.
+#[derive(Debug, Clone)]
+pub enum RunKind {
+    /// The paper's planar arm and surface.
+    Paper {
+        /// The plant's environment.
+        env: EnvironmentConfig,
+        /// The task's contact force and lift-off.
+        phases: Phases,
+    },
+    /// An arm's Cartesian task.
+    Arm(Box<ArmContext>),
+}
+
+impl RunKind {
+    /// The report for controller `ctrl` against plant `plant`.
+    pub fn of(ctrl: &Validated, plant: &ValidatedPlant) -> RunKind {
+        match (&ctrl.arm, plant.planar()) {
+            (ArmSpec::Planar { .. }, Some(sim)) => RunKind::Paper {
+                env: sim.environment,
+                phases: phases_on_axis(
+                    &ctrl.task,
+                    1,
+                    ctrl.task.settled_after_s(),
+                    ctrl.raw.period_s,
+                ),
+            },
+            _ => RunKind::Arm(Box::new(ArmContext::new(ctrl, plant))),
+        }
+    }
+
+    /// Writes `run.csv`.
+    pub fn write_csv(&self, record: &RunRecord, path: &Path) -> std::io::Result<()> {
+        match self {
+            RunKind::Paper { env, .. } => write_csv(record, env, path),
+            RunKind::Arm(ctx) => arm_report::write_csv(ctx, record, path),
+        }
+    }
+
+    /// The figures: the paper's (over a surface profile) and the arm task's.
+    pub fn figures(&self, record: &RunRecord) -> (Option<PhysicsFigures>, Option<ArmFigures>) {
+        match self {
+            RunKind::Paper { env, phases } => (Some(physics_figures(record, env, phases)), None),
+            RunKind::Arm(ctx) => (
+                arm_report::profile_figures(ctx, record),
+                Some(arm_report::figures(ctx, record)),
+            ),
+        }
+    }
 }
 
 /// The whole `summary.json`.
@@ -178,8 +333,13 @@ pub struct Summary {
     pub plant_clock: String,
     /// `timer` or `state`.
     pub tick: String,
-    /// Physics.
-    pub physics: PhysicsFigures,
+    /// The paper's figures, for a run over a surface profile (the paper's arm and surface, or
+    /// a table with a profile).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub physics: Option<PhysicsFigures>,
+    /// The figures of an arm's Cartesian task (a URDF arm: press, slide, lift-off).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub arm: Option<ArmFigures>,
     /// Controller loop figures.
     pub controller: LoopSummary,
     /// Plant figures (end-to-end latency, missed torques).
@@ -217,16 +377,8 @@ fn fig_row(name: &str, f: &Figures) -> String {
     )
 }
 
-/// The result table printed at the end of `tdyn run`.
-pub fn table(s: &Summary) -> String {
-    let p = &s.physics;
-    let c = &s.controller;
-    let mut out = String::new();
-    out.push_str(&format!(
-        "\nResult of scenario {:?} (plant clock {}, tick {}, {} cycles, {:.1}x real time)\n",
-        s.scenario, s.plant_clock, s.tick, c.cycles, s.speed_vs_realtime
-    ));
-    out.push_str("  physics\n");
+/// The paper's physics lines of the table.
+fn physics_lines(p: &PhysicsFigures, out: &mut String) {
     out.push_str(&format!(
         "    first contact               {}\n",
         p.contact_s.map_or("-".into(), |t| format!("t = {t:.3} s"))
@@ -255,6 +407,27 @@ pub fn table(s: &Summary) -> String {
         "    final tip height            {:.4} m (desired {:.4} m)\n",
         p.final_z_m, p.final_z_d_m
     ));
+}
+
+/// The result table printed at the end of `tdyn run`.
+pub fn table(s: &Summary) -> String {
+    let c = &s.controller;
+    let mut out = String::new();
+    out.push_str(&format!(
+        "\nResult of scenario {:?} (plant clock {}, tick {}, {} cycles, {:.1}x real time)\n",
+        s.scenario, s.plant_clock, s.tick, c.cycles, s.speed_vs_realtime
+    ));
+    if let Some(a) = &s.arm {
+        out.push_str(&arm_report::lines(a));
+    }
+    if let Some(p) = &s.physics {
+        out.push_str(if s.arm.is_some() {
+            "  over the surface profile (the paper's figures)\n"
+        } else {
+            "  physics\n"
+        });
+        physics_lines(p, &mut out);
+    }
     out.push_str("  loop\n");
     out.push_str(&format!(
         "    deadline misses {} (longest run {}), stale cycles {}, safe-mode entries {}, torque interventions {}\n",

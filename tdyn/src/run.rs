@@ -27,7 +27,7 @@ use tdyn_plant_sim::config::{Clock, ValidatedPlant};
 use tdyn_protocol::names::NameError;
 use tdyn_protocol::{Bus, BusConfig, ControllerMode, ControllerStatus};
 
-use crate::report::{self, Phases, Summary};
+use crate::report::{self, Summary};
 use crate::{plots, scenario};
 
 /// Arguments of `tdyn run`.
@@ -61,6 +61,8 @@ pub const OUTPUT_FILES: &[&str] = &[
     "summary.json",
     "force.png",
     "trajectory.png",
+    "orientation.png",
+    "null_space.png",
     "scenario.toml",
     "record.bin",
     "plant.bin",
@@ -75,6 +77,8 @@ pub struct RunOutcome {
     pub summary: Summary,
     /// How the controller and the plant ended.
     pub exit: PairExit,
+    /// The result files written into `out_dir` (data and pictures).
+    pub files: Vec<&'static str>,
 }
 
 /// The run failed after it started: no results were written (the output folder is as it
@@ -254,7 +258,10 @@ pub fn run(args: &RunArgs, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
     );
     let spec = PairSpec {
         binaries: plan.binaries.clone(),
-        scenario: scenario_path,
+        // The children read the scenario file where it lies, so that its relative paths (a
+        // URDF) resolve from its folder as they did when it was checked; the copy in the output
+        // folder records the text (the built-in paper scenario has no paths).
+        scenario: args.scenario.clone().unwrap_or(scenario_path),
         bus: plan.bus.clone(),
         plant_clock: plan.clock,
         tick: plan.tick,
@@ -313,20 +320,17 @@ pub fn run(args: &RunArgs, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
             .ok()
             .map(|(s, _)| s)
     });
-    let env = &plan
-        .plant
-        .planar()
-        .ok_or_else(|| anyhow::anyhow!("the results of a URDF arm's run are not reported yet"))?
-        .environment;
-    report::write_csv(&record, env, &dir.join("run.csv"))?;
-    let phases = phases_of(&plan.ctrl);
-    let physics = report::physics_figures(&record, env, &phases);
+    // The report follows the arms of both sides: the paper's, or an arm's Cartesian task.
+    let kind = report::RunKind::of(&plan.ctrl, &plan.plant);
+    kind.write_csv(&record, &dir.join("run.csv"))?;
+    let (physics, arm) = kind.figures(&record);
     let sim_s = record.rows.len() as f64 * record.period_s;
     let summary = Summary {
         scenario: record.scenario.clone(),
         plant_clock: plan.clock.name().to_string(),
         tick: record.tick.clone(),
         physics,
+        arm,
         speed_vs_realtime: if record.summary.wall_s > 0.0 {
             sim_s / record.summary.wall_s
         } else {
@@ -337,12 +341,8 @@ pub fn run(args: &RunArgs, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
         rows: record.rows.len(),
     };
     write_summary(&summary, &exit, &dir.join("summary.json"))?;
-    if let Err(e) = plots::force_plot(&record, &dir.join("force.png")) {
-        tracing::warn!("force.png not written: {e}");
-    }
-    if let Err(e) = plots::trajectory_plot(&record, env, &dir.join("trajectory.png")) {
-        tracing::warn!("trajectory.png not written: {e}");
-    }
+    let mut files = vec!["run.csv", "summary.json"];
+    files.extend(plots::pictures(&kind, &record, &dir));
     let out_dir = staging
         .commit()
         .map_err(|e| anyhow::anyhow!("cannot put the results in place: {e}"))?;
@@ -350,6 +350,7 @@ pub fn run(args: &RunArgs, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
         out_dir,
         summary,
         exit,
+        files,
     })
 }
 
@@ -410,35 +411,6 @@ pub fn ending(outcome: &RunOutcome) -> (Vec<String>, u8) {
         return (lines, 5);
     }
     (lines, 0)
-}
-
-/// Contact force and lift-off times of the scenario's task (for the figures).
-fn phases_of(ctrl: &Validated) -> Phases {
-    let sp0 = ctrl.task.at(0.0);
-    // The lift-off is the last change of the force setpoint.
-    let end = ctrl.task.settled_after_s();
-    if (ctrl.task.at(end).f_n[1] - sp0.f_n[1]).abs() < 1e-9 {
-        // The force setpoint never changes: no lift-off phase.
-        return Phases {
-            f_contact_n: sp0.f_n[1],
-            liftoff_start_s: f64::INFINITY,
-            liftoff_end_s: 0.0,
-        };
-    }
-    let mut start = end;
-    let step = ctrl.raw.period_s;
-    let f_end = ctrl.task.at(end).f_n[1];
-    while start > 0.0 && (ctrl.task.at(start - step).f_n[1] - f_end).abs() > 1e-9 {
-        start -= step;
-        if (ctrl.task.at(start).f_n[1] - sp0.f_n[1]).abs() < 1e-9 {
-            break;
-        }
-    }
-    Phases {
-        f_contact_n: sp0.f_n[1],
-        liftoff_start_s: start,
-        liftoff_end_s: end,
-    }
 }
 
 /// The fresh per-run prefix of the `tdyn run` with process id `pid`.
@@ -511,13 +483,15 @@ mod tests {
                 scenario: "x".into(),
                 plant_clock: "lockstep".into(),
                 tick: "state".into(),
-                physics: Default::default(),
+                physics: Some(Default::default()),
+                arm: None,
                 controller: Default::default(),
                 plant: None,
                 speed_vs_realtime: 1.0,
                 rows: 10,
             },
             exit,
+            files: vec!["run.csv", "summary.json"],
         }
     }
 
