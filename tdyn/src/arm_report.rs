@@ -68,7 +68,7 @@ impl Table {
                         surface: pr.surface,
                         range_m,
                         offset_m: p.height_m,
-                        // Reset per task axis in `profile_view`.
+                        // Set from the normal axis in `profile_figures`.
                         push_sign: -1.0,
                     },
                 )
