@@ -1,0 +1,251 @@
+//! Recording a running robot from its bus: a drain thread and a writer thread, both at normal
+//! priority, in whatever process runs them (`tdyn record`, `tdyn run --mcap`).
+//!
+//! - The **drain** thread holds one subscriber per topic with the largest buffer the topic
+//!   allows ([`Topic::MAX_BUFFER`], 512 samples: half a second at 1 kHz, 5 ms of a lockstep
+//!   run at 100x real time) and empties them every [`DRAIN_PERIOD`], handing the samples on
+//!   in batches. It does nothing else, so that no file write or compression ever delays it.
+//! - The **writer** thread encodes, writes ([`Recording::write`]) and ends a chunk every
+//!   [`FLUSH_EVERY_S`].
+//!
+//! The robot's publishers are untouched: every service has safe overflow, so a subscriber
+//! that falls behind loses its own oldest samples (counted as gaps through `seq`) and never
+//! slows a publisher; the controller's own subscribers keep their small buffers.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use tdyn_protocol::names::Topic;
+use tdyn_protocol::{
+    Bus, BusConfig, ControllerStatus, ControllerTrace, ForceSensor, JointState, JointTorque,
+    PlantStatus,
+};
+
+use crate::recording::{
+    FLUSH_EVERY_S, RecordError, Recording, RecordingOptions, RecordingSummary, Sample,
+    process_cpu_s, thread_cpu_s,
+};
+use crate::seq::TopicCounts;
+
+/// How often the drain thread empties the subscribers. A 512-sample buffer lasts 5 ms at the
+/// 100 kHz a lockstep run reaches here, so this leaves room for scheduling delays of a few
+/// milliseconds; at 1 kHz it is half a second.
+pub const DRAIN_PERIOD: Duration = Duration::from_micros(500);
+
+/// The subscribers of every topic.
+struct Subs {
+    state: tdyn_protocol::Sub<JointState>,
+    force: tdyn_protocol::Sub<ForceSensor>,
+    torque: tdyn_protocol::Sub<JointTorque>,
+    trace: tdyn_protocol::Sub<ControllerTrace>,
+    cstatus: tdyn_protocol::Sub<ControllerStatus>,
+    pstatus: tdyn_protocol::Sub<PlantStatus>,
+}
+
+impl Subs {
+    fn open(bus: &Bus) -> Result<Subs, tdyn_protocol::BusError> {
+        Ok(Subs {
+            state: bus.subscriber_with_buffer::<JointState>(JointState::MAX_BUFFER)?,
+            force: bus.subscriber_with_buffer::<ForceSensor>(ForceSensor::MAX_BUFFER)?,
+            torque: bus.subscriber_with_buffer::<JointTorque>(JointTorque::MAX_BUFFER)?,
+            trace: bus.subscriber_with_buffer::<ControllerTrace>(ControllerTrace::MAX_BUFFER)?,
+            cstatus: bus
+                .subscriber_with_buffer::<ControllerStatus>(ControllerStatus::MAX_BUFFER)?,
+            pstatus: bus.subscriber_with_buffer::<PlantStatus>(PlantStatus::MAX_BUFFER)?,
+        })
+    }
+
+    /// Empties every queue into `out`. Force before state: a plant publishes the force of a
+    /// cycle just before its state, so the file keeps that order.
+    fn drain(&self, out: &mut Vec<Sample>) -> Result<(), tdyn_protocol::BusError> {
+        self.force.take_each(|s| out.push(Sample::Force(*s)))?;
+        self.state.take_each(|s| out.push(Sample::JointState(*s)))?;
+        self.torque.take_each(|s| out.push(Sample::Torque(*s)))?;
+        self.trace.take_each(|s| out.push(Sample::Trace(*s)))?;
+        self.cstatus
+            .take_each(|s| out.push(Sample::ControllerStatus(*s)))?;
+        self.pstatus
+            .take_each(|s| out.push(Sample::PlantStatus(*s)))?;
+        Ok(())
+    }
+}
+
+/// A recorder running in this process. Stop it with [`Recorder::stop`]; dropping it stops it
+/// too (and throws the summary away).
+#[derive(Debug)]
+pub struct Recorder {
+    stop: Arc<AtomicBool>,
+    drain: Option<JoinHandle<Result<f64, String>>>,
+    writer: Option<JoinHandle<Result<RecordingSummary, RecordError>>>,
+    progress: Arc<std::sync::Mutex<[TopicCounts; 6]>>,
+    live_port: Option<u16>,
+    started: Instant,
+}
+
+impl Recorder {
+    /// Creates the recording (the file, the live server), subscribes to every topic of the
+    /// robot of `bus`, and returns once the subscribers exist: everything a publisher sends
+    /// from then on reaches the recording (a robot started after this call is recorded from
+    /// its first sample).
+    pub fn start(bus: &BusConfig, opts: &RecordingOptions) -> Result<Recorder, RecordError> {
+        let recording = Recording::create(opts)?;
+        let live_port = recording.live_port();
+        let stop = Arc::new(AtomicBool::new(false));
+        let progress = Arc::new(std::sync::Mutex::new([TopicCounts::default(); 6]));
+        let (tx, rx) = mpsc::channel::<Vec<Sample>>();
+        let (ready_tx, ready_rx) = mpsc::channel::<Result<(), RecordError>>();
+        let started = Instant::now();
+
+        let cfg = bus.clone();
+        let stop_d = stop.clone();
+        let drain = std::thread::Builder::new()
+            .name("tdyn-rec-drain".into())
+            .spawn(move || -> Result<f64, String> {
+                // Ports of iceoryx2's ipc service are not Send: created in this thread.
+                let opened = Bus::open("tdyn-record", &cfg)
+                    .and_then(|bus| Subs::open(&bus).map(|subs| (bus, subs)));
+                let (_bus, subs) = match opened {
+                    Ok(v) => {
+                        let _ = ready_tx.send(Ok(()));
+                        v
+                    }
+                    Err(e) => {
+                        let msg = e.to_string();
+                        let _ = ready_tx.send(Err(e.into()));
+                        return Err(msg);
+                    }
+                };
+                loop {
+                    let last = stop_d.load(Ordering::Acquire);
+                    let mut batch = Vec::new();
+                    subs.drain(&mut batch).map_err(|e| e.to_string())?;
+                    if !batch.is_empty() && tx.send(batch).is_err() {
+                        return Err("the writer thread ended early".into());
+                    }
+                    if last {
+                        return Ok(thread_cpu_s());
+                    }
+                    std::thread::sleep(DRAIN_PERIOD);
+                }
+            })
+            .map_err(|e| RecordError::Thread("drain", e.to_string()))?;
+
+        let progress_w = progress.clone();
+        let writer = std::thread::Builder::new()
+            .name("tdyn-rec-write".into())
+            .spawn(move || write_loop(recording, rx, &progress_w))
+            .map_err(|e| RecordError::Thread("writer", e.to_string()))?;
+
+        let rec = Recorder {
+            stop,
+            drain: Some(drain),
+            writer: Some(writer),
+            progress,
+            live_port,
+            started,
+        };
+        match ready_rx.recv() {
+            Ok(Ok(())) => Ok(rec),
+            Ok(Err(e)) => {
+                // Nothing was recorded: leave no empty file behind.
+                drop(rec);
+                if let Some(out) = &opts.out {
+                    let _ = std::fs::remove_file(out);
+                }
+                Err(e)
+            }
+            Err(_) => Err(RecordError::Thread(
+                "drain",
+                "it ended before subscribing".into(),
+            )),
+        }
+    }
+
+    /// Counts per topic written so far (for a progress line).
+    pub fn progress(&self) -> [TopicCounts; 6] {
+        *self.progress.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// The live server's port, when it runs.
+    pub fn live_port(&self) -> Option<u16> {
+        self.live_port
+    }
+
+    /// Whether a thread of the recorder has ended on its own (an error): the caller should
+    /// stop it to learn why.
+    pub fn failed(&self) -> bool {
+        self.drain.as_ref().is_some_and(|d| d.is_finished())
+            || self.writer.as_ref().is_some_and(|w| w.is_finished())
+    }
+
+    /// Drains what is still queued, closes the file cleanly (index, summary, footer) and
+    /// returns what was recorded.
+    pub fn stop(mut self) -> Result<RecordingSummary, RecordError> {
+        self.finish()
+    }
+
+    fn finish(&mut self) -> Result<RecordingSummary, RecordError> {
+        self.stop.store(true, Ordering::Release);
+        let drain = self
+            .drain
+            .take()
+            .map(|d| d.join())
+            .ok_or_else(|| RecordError::Thread("drain", "stopped twice".into()))?;
+        let writer = self
+            .writer
+            .take()
+            .map(|w| w.join())
+            .ok_or_else(|| RecordError::Thread("writer", "stopped twice".into()))?;
+        let mut summary =
+            writer.map_err(|_| RecordError::Thread("writer", "panicked".into()))??;
+        let drain_cpu = drain
+            .map_err(|_| RecordError::Thread("drain", "panicked".into()))?
+            .map_err(|e| RecordError::Thread("drain", e))?;
+        summary.threads_cpu_s += drain_cpu;
+        summary.wall_s = self.started.elapsed().as_secs_f64();
+        summary.process_cpu_s = process_cpu_s();
+        Ok(summary)
+    }
+}
+
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        if self.drain.is_some() {
+            let _ = self.finish();
+        }
+    }
+}
+
+fn write_loop(
+    mut recording: Recording,
+    rx: mpsc::Receiver<Vec<Sample>>,
+    progress: &std::sync::Mutex<[TopicCounts; 6]>,
+) -> Result<RecordingSummary, RecordError> {
+    let flush_every = Duration::from_secs_f64(FLUSH_EVERY_S);
+    let mut last_flush = Instant::now();
+    loop {
+        match rx.recv_timeout(flush_every) {
+            Ok(batch) => {
+                for s in &batch {
+                    recording.write(s);
+                }
+            }
+            // The drain thread ended (stopped or failed): everything it sent is written.
+            Err(mpsc::RecvTimeoutError::Disconnected) => break,
+            Err(mpsc::RecvTimeoutError::Timeout) => {}
+        }
+        if last_flush.elapsed() >= flush_every {
+            recording.flush()?;
+            *progress.lock().unwrap_or_else(|p| p.into_inner()) = recording.counts();
+            last_flush = Instant::now();
+        }
+    }
+    let summary = RecordingSummary {
+        threads_cpu_s: thread_cpu_s(),
+        ..RecordingSummary::default()
+    };
+    recording.close(summary)
+}
