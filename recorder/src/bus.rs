@@ -58,19 +58,41 @@ impl Subs {
         })
     }
 
-    /// Empties every queue into `out`. Force before state: a plant publishes the force of a
-    /// cycle just before its state, so the file keeps that order.
-    fn drain(&self, out: &mut Vec<Sample>) -> Result<(), tdyn_protocol::BusError> {
-        self.force.take_each(|s| out.push(Sample::Force(*s)))?;
-        self.state.take_each(|s| out.push(Sample::JointState(*s)))?;
-        self.torque.take_each(|s| out.push(Sample::Torque(*s)))?;
-        self.trace.take_each(|s| out.push(Sample::Trace(*s)))?;
-        self.cstatus
+    /// Empties every queue into `batch`. Force before state: a plant publishes the force of
+    /// a cycle just before its state, so the file keeps that order. A queue that held its
+    /// whole buffer may have overflowed since the last drain (the only way a safe-overflow
+    /// queue loses a sample): marked in `batch.full`.
+    fn drain(&self, batch: &mut Batch) -> Result<(), tdyn_protocol::BusError> {
+        let out = &mut batch.samples;
+        let force = self.force.take_each(|s| out.push(Sample::Force(*s)))?;
+        let state = self.state.take_each(|s| out.push(Sample::JointState(*s)))?;
+        let torque = self.torque.take_each(|s| out.push(Sample::Torque(*s)))?;
+        let trace = self.trace.take_each(|s| out.push(Sample::Trace(*s)))?;
+        let cstatus = self
+            .cstatus
             .take_each(|s| out.push(Sample::ControllerStatus(*s)))?;
-        self.pstatus
+        let pstatus = self
+            .pstatus
             .take_each(|s| out.push(Sample::PlantStatus(*s)))?;
+        // In the order of TOPICS.
+        batch.full = [
+            state >= JointState::MAX_BUFFER,
+            force >= ForceSensor::MAX_BUFFER,
+            torque >= JointTorque::MAX_BUFFER,
+            trace >= ControllerTrace::MAX_BUFFER,
+            cstatus >= ControllerStatus::MAX_BUFFER,
+            pstatus >= PlantStatus::MAX_BUFFER,
+        ];
         Ok(())
     }
+}
+
+/// What one drain took.
+#[derive(Default)]
+struct Batch {
+    samples: Vec<Sample>,
+    /// Per topic (order of [`crate::TOPICS`]): its queue was full.
+    full: [bool; 6],
 }
 
 /// A recorder running in this process. Stop it with [`Recorder::stop`]; dropping it stops it
@@ -95,15 +117,17 @@ impl Recorder {
         let live_port = recording.live_port();
         let stop = Arc::new(AtomicBool::new(false));
         let progress = Arc::new(std::sync::Mutex::new([TopicCounts::default(); 6]));
-        let (tx, rx) = mpsc::channel::<Vec<Sample>>();
+        let (tx, rx) = mpsc::channel::<Batch>();
         let (ready_tx, ready_rx) = mpsc::channel::<Result<(), RecordError>>();
         let started = Instant::now();
 
         let cfg = bus.clone();
         let stop_d = stop.clone();
+        let fifo = opts.lockstep_drain_fifo;
         let drain = std::thread::Builder::new()
             .name("tdyn-rec-drain".into())
             .spawn(move || -> Result<f64, String> {
+                raise_drain_priority(fifo);
                 // Ports of iceoryx2's ipc service are not Send: created in this thread.
                 let opened = Bus::open("tdyn-record", &cfg)
                     .and_then(|bus| Subs::open(&bus).map(|subs| (bus, subs)));
@@ -120,9 +144,9 @@ impl Recorder {
                 };
                 loop {
                     let last = stop_d.load(Ordering::Acquire);
-                    let mut batch = Vec::new();
+                    let mut batch = Batch::default();
                     subs.drain(&mut batch).map_err(|e| e.to_string())?;
-                    if !batch.is_empty() && tx.send(batch).is_err() {
+                    if !batch.samples.is_empty() && tx.send(batch).is_err() {
                         return Err("the writer thread ended early".into());
                     }
                     if last {
@@ -219,9 +243,30 @@ impl Drop for Recorder {
     }
 }
 
+/// Nice value of the drain thread where the system allows it (root or CAP_SYS_NICE).
+pub const DRAIN_NICE: i32 = -10;
+
+/// Gives the drain thread a larger share of the normal scheduler: still not real time (a
+/// SCHED_FIFO loop preempts it at once), but a build or another busy process on the same
+/// CPUs holds it off less. With `fifo` (a lockstep run, where nothing is real time and the
+/// robot runs about 100x faster than real time, filling 512 samples in 5 ms), SCHED_FIFO
+/// priority 1 instead: below any real-time loop, above every normal process. Where the
+/// system refuses, it keeps the default (counted gaps say whether that mattered).
+fn raise_drain_priority(fifo: bool) {
+    // SAFETY: gettid has no preconditions; setpriority and sched_setscheduler on our own
+    // thread id only change this thread (Linux applies both to a single thread).
+    unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::pid_t;
+        let param = libc::sched_param { sched_priority: 1 };
+        if !(fifo && libc::sched_setscheduler(tid, libc::SCHED_FIFO, &param) == 0) {
+            libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, DRAIN_NICE);
+        }
+    }
+}
+
 fn write_loop(
     mut recording: Recording,
-    rx: mpsc::Receiver<Vec<Sample>>,
+    rx: mpsc::Receiver<Batch>,
     progress: &std::sync::Mutex<[TopicCounts; 6]>,
 ) -> Result<RecordingSummary, RecordError> {
     let flush_every = Duration::from_secs_f64(FLUSH_EVERY_S);
@@ -229,8 +274,8 @@ fn write_loop(
     loop {
         match rx.recv_timeout(flush_every) {
             Ok(batch) => {
-                for s in &batch {
-                    recording.write(s);
+                for s in &batch.samples {
+                    recording.write(s, batch.full[s.topic()]);
                 }
             }
             // The drain thread ended (stopped or failed): everything it sent is written.

@@ -110,7 +110,7 @@ pub fn convert(
     let mut recording = Recording::create(&opts)?;
     for i in 0..rec.rows.len() {
         for s in row_samples(&rec, i) {
-            recording.write(&s);
+            recording.write(&s, false);
         }
     }
     recording.close(RecordingSummary::default())

@@ -49,7 +49,7 @@ pub const TOPICS: [&str; 6] = [
 
 impl Sample {
     /// Index of its topic in [`TOPICS`].
-    fn topic(&self) -> usize {
+    pub fn topic(&self) -> usize {
         match self {
             Sample::JointState(_) => 0,
             Sample::Force(_) => 1,
@@ -159,6 +159,10 @@ pub struct RecordingOptions {
     pub joint_names: Vec<String>,
     /// Key-value pairs for the file's `tdyn` metadata record (prefix, scenario, axes...).
     pub metadata: BTreeMap<String, String>,
+    /// The robot runs in lockstep (faster than real time, nothing real time to protect):
+    /// the bus recorder's drain thread takes SCHED_FIFO 1 where allowed (see
+    /// [`crate::bus`]). Never for a real-time robot.
+    pub lockstep_drain_fifo: bool,
 }
 
 /// What a recording wrote, per topic.
@@ -172,8 +176,10 @@ pub struct RecordingSummary {
     pub topics: BTreeMap<String, TopicCounts>,
     /// Messages written in all (the two joint channels count once).
     pub messages: u64,
-    /// Samples missing in all (sum of the topics' gaps).
+    /// Samples the recorder lost in all (sum of the topics' gaps).
     pub gaps: u64,
+    /// Seqs the publishers skipped in all (not sent, so not missing from the file).
+    pub skipped: u64,
     /// Wall time from the first subscription to the close [s].
     pub wall_s: f64,
     /// CPU time of the recorder's own threads (drain and writer) [s].
@@ -322,9 +328,11 @@ impl Recording {
     /// logged at the stamp of the state they answer (torque, trace) or of the newest state
     /// (statuses), so that the whole file lies on one timeline; their own CLOCK_MONOTONIC
     /// stamps stay in the messages. A repeated `seq` is counted and not written again.
-    pub fn write(&mut self, s: &Sample) -> Seen {
+    /// `buffer_was_full`: the sample came from a subscriber queue found full (see
+    /// [`SeqTracker::observe`]).
+    pub fn write(&mut self, s: &Sample, buffer_was_full: bool) -> Seen {
         let (instance, seq) = s.seq_key();
-        let seen = self.trackers[s.topic()].observe(instance, seq);
+        let seen = self.trackers[s.topic()].observe(instance, seq, buffer_was_full);
         if seen == Seen::Repeat {
             return seen;
         }
@@ -402,6 +410,7 @@ impl Recording {
             for (name, c) in &summary.topics {
                 meta.insert(format!("{name}.written"), c.written.to_string());
                 meta.insert(format!("{name}.gaps"), c.gaps.to_string());
+                meta.insert(format!("{name}.skipped"), c.skipped.to_string());
                 meta.insert(format!("{name}.repeats"), c.repeats.to_string());
                 meta.insert(format!("{name}.restarts"), c.restarts.to_string());
             }
@@ -438,6 +447,7 @@ pub fn fill_counts(summary: &mut RecordingSummary, counts: &[TopicCounts; 6]) {
         .collect();
     summary.messages = counts.iter().map(|c| c.written).sum();
     summary.gaps = counts.iter().map(|c| c.gaps).sum();
+    summary.skipped = counts.iter().map(|c| c.skipped).sum();
 }
 
 fn open_mcap(
@@ -577,13 +587,13 @@ mod tests {
         })
         .unwrap();
         for k in 0..2000 {
-            assert_ne!(rec.write(&state(k)), Seen::Repeat);
+            assert_ne!(rec.write(&state(k), false), Seen::Repeat);
             if k == 10 {
                 // The lockstep plant's re-publish: counted, not written again.
-                assert_eq!(rec.write(&state(k)), Seen::Repeat);
+                assert_eq!(rec.write(&state(k), false), Seen::Repeat);
             }
             if k != 1500 {
-                rec.write(&torque(k));
+                rec.write(&torque(k), true);
             }
             if k == 999 {
                 rec.flush().unwrap();

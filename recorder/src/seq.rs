@@ -23,10 +23,14 @@ pub enum Seen {
 pub struct TopicCounts {
     /// Samples written.
     pub written: u64,
-    /// Samples the recorder never saw although their `seq` says they were published (the
-    /// subscriber's buffer overflowed), between the first and the last sample of each
-    /// publisher instance.
+    /// Samples lost by the recorder: seqs missing where its subscriber's buffer was full
+    /// (the only way a safe-overflow queue drops a sample), between the first and the last
+    /// sample of each publisher instance.
     pub gaps: u64,
+    /// Seqs the publisher itself never sent: missing where the buffer was not full. A plant
+    /// whose clock woke whole periods late catches up and skips their seqs (counted in its
+    /// plant_status `deadline_misses`); a controller record skips states it never used.
+    pub skipped: u64,
     /// Samples seen again with the same `seq` and not written again.
     pub repeats: u64,
     /// Times a new publisher instance started (a restarted plant or controller), after the
@@ -52,8 +56,10 @@ impl SeqTracker {
     }
 
     /// Judges the sample `seq` of publisher `instance` (its instance id; 0 when the topic
-    /// has none) and counts it.
-    pub fn observe(&mut self, instance: u64, seq: u64) -> Seen {
+    /// has none) and counts it. `buffer_was_full`: the sample came in a drain that found the
+    /// subscriber's buffer full, so the seqs missing before it were lost by the recorder;
+    /// otherwise the publisher skipped them.
+    pub fn observe(&mut self, instance: u64, seq: u64, buffer_was_full: bool) -> Seen {
         let seen = match self.last {
             None => Seen::First,
             Some((inst, last)) if inst == instance && seq == last => Seen::Repeat,
@@ -70,7 +76,11 @@ impl SeqTracker {
         match seen {
             Seen::Repeat => self.counts.repeats += 1,
             Seen::Next { missing } => {
-                self.counts.gaps += missing;
+                if buffer_was_full {
+                    self.counts.gaps += missing;
+                } else {
+                    self.counts.skipped += missing;
+                }
                 self.written(instance, seq);
             }
             Seen::First => self.written(instance, seq),
@@ -110,11 +120,11 @@ mod tests {
     #[test]
     fn a_new_instance_or_a_seq_running_backwards_starts_a_new_stream() {
         let mut t = SeqTracker::new();
-        t.observe(1, 100);
+        t.observe(1, 100, true);
         // A restarted plant: new id, seq from 0. Nothing before it is a gap.
-        assert_eq!(t.observe(2, 0), Seen::First);
-        assert_eq!(t.observe(2, 1), Seen::Next { missing: 0 });
-        assert_eq!(t.observe(2, 0), Seen::First);
+        assert_eq!(t.observe(2, 0, true), Seen::First);
+        assert_eq!(t.observe(2, 1, true), Seen::Next { missing: 0 });
+        assert_eq!(t.observe(2, 0, true), Seen::First);
         let c = t.counts();
         assert_eq!((c.written, c.gaps, c.restarts), (4, 0, 2));
     }

@@ -6,6 +6,8 @@
 //! - `tdyn analyze` / `tdyn design`: stability analysis and pole placement of `H(s)`.
 //! - `tdyn bench`: loop latency next to cyclictest, and the transport alone (`tdyn-bench`).
 //! - `tdyn status`: the latest controller and plant status of a running robot.
+//! - `tdyn record` / `tdyn convert`: a running robot, or a controller record, to MCAP; the
+//!   Foxglove live view (`tdyn-recorder`).
 //!
 //! Exit codes: 0 done; 1 a failure of tdyn itself or of something it runs; 2 bad input (a
 //! flag, a scenario, an output folder); `tdyn run` passes the controller's 3 (no plant),
@@ -13,8 +15,10 @@
 //! before there was a result.
 
 mod analyze;
+mod convert;
 mod design;
 mod plots;
+mod record;
 mod report;
 mod run;
 mod scenario;
@@ -61,6 +65,12 @@ enum Cmd {
     BenchEcho(tdyn_bench::EchoArgs),
     /// Print the latest controller and plant status of a running robot (--watch to follow).
     Status(status::StatusArgs),
+    /// Record every topic of a running robot to MCAP (Foxglove, PlotJuggler) and/or serve it
+    /// live over the Foxglove WebSocket (--live ADDR:PORT), until ctrl-c; then the messages
+    /// and gaps per topic. A separate normal-priority process: the robot's loops are untouched.
+    Record(record::RecordArgs),
+    /// Convert a controller record (controller --record, or record.bin of tdyn run) to MCAP.
+    Convert(convert::ConvertArgs),
 }
 
 /// The exit code of an error: bad input 2, a failed run its own code, ctrl-c 130, else 1.
@@ -82,13 +92,15 @@ fn main() -> ExitCode {
     // Only the commands that poll the ctrl-c flag install its handler; the others keep the
     // default SIGINT action and end at once.
     let stop = match &cli.command {
-        Cmd::Run(_) | Cmd::Bench(_) | Cmd::Status(_) => match tdyn_rt::process::stop_flag() {
-            Ok(s) => s,
-            Err(e) => {
-                eprintln!("error: {e}");
-                return ExitCode::from(1);
+        Cmd::Run(_) | Cmd::Bench(_) | Cmd::Status(_) | Cmd::Record(_) => {
+            match tdyn_rt::process::stop_flag() {
+                Ok(s) => s,
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return ExitCode::from(1);
+                }
             }
-        },
+        }
         _ => Default::default(),
     };
     let result = match cli.command {
@@ -98,6 +110,19 @@ fn main() -> ExitCode {
                 "  files: {d}/run.csv, {d}/summary.json, {d}/force.png, {d}/trajectory.png",
                 d = outcome.out_dir.display()
             );
+            if let Some(m) = &outcome.mcap {
+                println!(
+                    "  recording: {}/run.mcap, {} messages, {} lost{}",
+                    outcome.out_dir.display(),
+                    m.messages,
+                    m.gaps,
+                    if m.gaps == 0 {
+                        ""
+                    } else {
+                        " (the recorder fell behind and its buffers overflowed)"
+                    }
+                );
+            }
             let (lines, code) = run::ending(&outcome);
             for l in lines {
                 println!("{l}");
@@ -119,6 +144,11 @@ fn main() -> ExitCode {
         Cmd::Bench(args) => tdyn_bench::run(&args, stop).map(|()| 0),
         Cmd::BenchEcho(args) => tdyn_bench::echo_main(args).map(|()| 0),
         Cmd::Status(args) => status::run(&args, &stop).map(|()| 0),
+        Cmd::Record(args) => record::run(&args, &stop).map(|()| 0),
+        Cmd::Convert(args) => convert::run(&args).map(|line| {
+            println!("{line}");
+            0
+        }),
     };
     match result {
         Ok(code) => ExitCode::from(code),

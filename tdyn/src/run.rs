@@ -53,6 +53,11 @@ pub struct RunArgs {
     /// Print no progress line.
     #[arg(long)]
     pub quiet: bool,
+    /// Also record every topic (states, forces, torques, the controller's set-points, both
+    /// statuses) into run.mcap for Foxglove or PlotJuggler, through the recorder of
+    /// `tdyn record`.
+    #[arg(long)]
+    pub mcap: bool,
 }
 
 /// The files a run writes into its output folder: the only ones a later run may replace.
@@ -64,6 +69,7 @@ pub const OUTPUT_FILES: &[&str] = &[
     "scenario.toml",
     "record.bin",
     "plant.bin",
+    "run.mcap",
 ];
 
 /// What a finished run produced.
@@ -75,6 +81,8 @@ pub struct RunOutcome {
     pub summary: Summary,
     /// How the controller and the plant ended.
     pub exit: PairExit,
+    /// What `--mcap` recorded into run.mcap.
+    pub mcap: Option<tdyn_recorder::RecordingSummary>,
 }
 
 /// The run failed after it started: no results were written (the output folder is as it
@@ -263,6 +271,12 @@ pub fn run(args: &RunArgs, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
         output: ChildOutput::Inherit,
         stop_grace: Duration::from_secs(5),
     };
+    // Subscribed before the plant starts, so the recording has every sample from the first.
+    let recorder = if args.mcap {
+        Some(start_recorder(&plan, &dir.join("run.mcap"))?)
+    } else {
+        None
+    };
     let pair = Pair::start(&spec)?;
     let total = plan.ctrl.task_cycles();
     let period_s = plan.ctrl.raw.period_s;
@@ -283,6 +297,13 @@ pub fn run(args: &RunArgs, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
     if !quiet {
         eprintln!();
     }
+    let mcap = recorder.and_then(|r| match r.stop() {
+        Ok(s) => Some(s),
+        Err(e) => {
+            tracing::warn!("run.mcap is incomplete: {e}");
+            None
+        }
+    });
     // Only the fresh per-run prefix: a prefix the user gave may be shared with others.
     if args.prefix.is_none() {
         clean_prefix(&plan.bus);
@@ -346,7 +367,30 @@ pub fn run(args: &RunArgs, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
         out_dir,
         summary,
         exit,
+        mcap,
     })
+}
+
+/// The recorder of `--mcap`, on the run's bus.
+fn start_recorder(plan: &Plan, path: &Path) -> Result<tdyn_recorder::Recorder> {
+    let metadata = [
+        ("prefix", plan.bus.prefix.clone()),
+        ("scenario", plan.ctrl.meta.name.clone()),
+        ("plant_clock", plan.clock.name().to_string()),
+        ("tick", plan.tick.name().to_string()),
+        ("period_s", plan.ctrl.raw.period_s.to_string()),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v))
+    .collect();
+    let opts = tdyn_recorder::RecordingOptions {
+        out: Some(path.to_path_buf()),
+        metadata,
+        lockstep_drain_fifo: plan.clock == Clock::Lockstep,
+        ..Default::default()
+    };
+    tdyn_recorder::Recorder::start(&plan.bus, &opts)
+        .with_context(|| format!("--mcap: cannot record into {}", path.display()))
 }
 
 /// `summary.json`: the summary, plus how both processes ended.
@@ -514,6 +558,7 @@ mod tests {
                 rows: 10,
             },
             exit,
+            mcap: None,
         }
     }
 
