@@ -108,13 +108,18 @@ mod tests {
     #[test]
     fn gaps_are_the_seqs_between_two_samples_and_repeats_are_not_written() {
         let mut t = SeqTracker::new();
-        assert_eq!(t.observe(9, 5), Seen::First);
-        assert_eq!(t.observe(9, 5), Seen::Repeat);
-        assert_eq!(t.observe(9, 6), Seen::Next { missing: 0 });
-        assert_eq!(t.observe(9, 10), Seen::Next { missing: 3 });
+        assert_eq!(t.observe(9, 5, false), Seen::First);
+        assert_eq!(t.observe(9, 5, false), Seen::Repeat);
+        assert_eq!(t.observe(9, 6, false), Seen::Next { missing: 0 });
+        assert_eq!(t.observe(9, 10, true), Seen::Next { missing: 3 });
+        // A jump while the buffer had room: the publisher skipped (a plant catching up).
+        assert_eq!(t.observe(9, 13, false), Seen::Next { missing: 2 });
         let c = t.counts();
-        assert_eq!((c.written, c.gaps, c.repeats, c.restarts), (3, 3, 1, 0));
-        assert_eq!((c.first_seq, c.last_seq), (Some(5), Some(10)));
+        assert_eq!(
+            (c.written, c.gaps, c.skipped, c.repeats, c.restarts),
+            (4, 3, 2, 1, 0)
+        );
+        assert_eq!((c.first_seq, c.last_seq), (Some(5), Some(13)));
     }
 
     #[test]
