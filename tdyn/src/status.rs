@@ -1,5 +1,15 @@
 //! `tdyn status`: attach to a running robot's bus and print the latest controller and plant
 //! status (mode, counters, timing percentiles), once or continuously.
+//!
+//! `--watch` on a terminal is a live view redrawn in place ([`tui`], [`view`]): every robot
+//! running on the machine (or the one of `--prefix`), with sparklines of the normal force
+//! against its set-point and of the wake-up latency. Piped, it prints a plain block every
+//! 0.5 s as before.
+
+mod tui;
+mod view;
+
+use std::io::IsTerminal;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -23,7 +33,8 @@ pub struct StatusArgs {
     /// Print one JSON object per report.
     #[arg(long)]
     pub json: bool,
-    /// Keep printing (every 0.5 s) until ctrl-c.
+    /// Follow until ctrl-c: on a terminal, a view redrawn in place (every robot running here,
+    /// unless --prefix or $TDYN_PREFIX names one; q quits); piped, a report every 0.5 s.
     #[arg(long)]
     pub watch: bool,
     /// How long to wait for the first status [s] (0 to 600).
@@ -168,6 +179,11 @@ pub fn run(args: &StatusArgs, stop: &AtomicBool) -> Result<()> {
         }
         NameError::BadRoot(_) => BadInput(format!("TDYN_IOX_ROOT: {e}")),
     })?;
+    if args.watch && !args.json && std::io::stdout().is_terminal() {
+        let named =
+            args.prefix.is_some() || std::env::var_os(tdyn_protocol::names::PREFIX_ENV).is_some();
+        return tui::run(&cfg.root, named.then_some(&cfg), stop);
+    }
     let bus = Bus::open("tdyn-status", &cfg)?;
     let c_sub = bus.subscriber::<ControllerStatus>()?;
     let p_sub = bus.subscriber::<PlantStatus>()?;
