@@ -491,7 +491,7 @@ fn monotonic_to_unix_offset_ns() -> Option<i64> {
     if unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) } != 0 {
         return None;
     }
-    Some(unix - (ts.tv_sec as i64 * 1_000_000_000 + ts.tv_nsec as i64))
+    Some(unix - (ts.tv_sec * 1_000_000_000 + ts.tv_nsec))
 }
 
 /// CPU time of the calling thread [s].
