@@ -24,6 +24,7 @@ pub mod cyclictest;
 pub mod dist;
 pub mod machine;
 pub mod real_loop;
+pub mod recorder_part;
 pub mod report;
 pub mod stress;
 pub mod transport;
@@ -90,6 +91,12 @@ pub struct BenchArgs {
     /// Timed round trips per transport [default: as many as fit in a quarter of --duration].
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     pub round_trips: Option<u64>,
+    /// Also run the recorder part: the loop in the same slices once without and once with a
+    /// `tdyn record` process on its topics, the wake-up latency of both side by side, and what
+    /// the recorder wrote and cost (recorder.json). Add --skip-cyclictest --skip-loop
+    /// --skip-transports to run this part alone.
+    #[arg(long)]
+    pub recorder: bool,
 }
 
 /// The default number of slices for `duration_s`: slices of 2 s up to 10 s (one slice
@@ -190,6 +197,11 @@ pub fn run(args: &BenchArgs, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
             )),
         }
     }
+    let recorder = if args.recorder && !stop.load(Ordering::Relaxed) {
+        run_recorder_part(&ctx)
+    } else {
+        None
+    };
     drop(scratch);
     let dma_latency = dma_hold.map(drop);
 
@@ -213,6 +225,18 @@ pub fn run(args: &BenchArgs, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
         match report::plot::plot(part, &path) {
             Ok(()) => written.push(path.display().to_string()),
             Err(e) => eprintln!("tdyn bench: no plot for {}: {e:#}", part.name),
+        }
+    }
+    if let Some(r) = &recorder {
+        println!("{}", r.render());
+        let path = args.out.join("recorder.json");
+        let saved = serde_json::to_string_pretty(r)
+            .ok()
+            .is_some_and(|text| std::fs::write(&path, text).is_ok());
+        if saved {
+            written.push(path.display().to_string());
+        } else {
+            eprintln!("tdyn bench: cannot write {}", path.display());
         }
     }
     println!("wrote {}", written.join(", "));
@@ -344,6 +368,40 @@ struct PartContext<'a> {
     binaries: &'a Result<Binaries, String>,
     scratch: &'a Scratch,
     stop: &'a Arc<AtomicBool>,
+}
+
+/// The recorder part ([`recorder_part`]) on the same slice plan; `None` when the binaries
+/// are missing (said on stderr).
+fn run_recorder_part(ctx: &PartContext) -> Option<recorder_part::RecorderReport> {
+    let bins = match ctx.binaries {
+        Ok(b) => b,
+        Err(e) => {
+            eprintln!("tdyn bench: no recorder part: {e}");
+            return None;
+        }
+    };
+    let tdyn = match std::env::current_exe() {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("tdyn bench: no recorder part: cannot find the tdyn executable: {e}");
+            return None;
+        }
+    };
+    let req = recorder_part::RecorderRequest {
+        plan: ctx.plan,
+        base: real_loop::LoopRequest {
+            duration_s: 1,
+            tick: ctx.args.tick,
+            priority: ctx.args.priority,
+            work_dir: ctx.scratch.dir.clone(),
+            log: ctx.scratch.dir.join("unused.log"),
+            prefix: ctx.scratch.prefix("rec"),
+            iox_root: ctx.scratch.iox_root.clone(),
+        },
+        tdyn,
+        log_dir: ctx.args.out.join("recorder"),
+    };
+    Some(recorder_part::run(&req, bins, ctx.stop))
 }
 
 /// Whether an error is the ctrl-c stop.

@@ -3,8 +3,9 @@
 //!
 //! - The **drain** thread holds one subscriber per topic with the largest buffer the topic
 //!   allows ([`Topic::MAX_BUFFER`], 512 samples: half a second at 1 kHz, 5 ms of a lockstep
-//!   run at 100x real time) and empties them every [`DRAIN_PERIOD`], handing the samples on
-//!   in batches. It does nothing else, so that no file write or compression ever delays it.
+//!   run at 100x real time) and empties them every [`DRAIN_PERIOD`] while samples come fast,
+//!   every [`DRAIN_PERIOD_IDLE`] once they come at 1 kHz ([`next_period`]), handing the
+//!   samples on in batches. It does nothing else, so that no file write or compression ever delays it.
 //! - The **writer** thread encodes, writes ([`Recording::write`]) and ends a chunk every
 //!   [`FLUSH_EVERY_S`].
 //!
@@ -35,6 +36,36 @@ use crate::seq::TopicCounts;
 /// milliseconds; at 1 kHz it is half a second.
 pub const DRAIN_PERIOD: Duration = Duration::from_micros(500);
 
+/// The drain period at real-time rates: 2 samples per topic per drain at 1 kHz (a 512-sample
+/// buffer would last 0.5 s), a quarter of the wake-ups; a lockstep run starting meanwhile
+/// fills 200 of 512 before the next drain, which then goes back to [`DRAIN_PERIOD`].
+pub const DRAIN_PERIOD_IDLE: Duration = Duration::from_millis(2);
+
+/// Samples of one topic in one drain above which the drain hurries ([`DRAIN_PERIOD`]), and
+/// below which, for [`CALM_DRAINS`] drains in a row, it relaxes ([`DRAIN_PERIOD_IDLE`]).
+const BUSY_FILL: usize = 16;
+const CALM_FILL: usize = 4;
+const CALM_DRAINS: u32 = 50;
+
+/// The next drain period from the largest number of samples one topic gave in this drain
+/// (`fill`) and the count of calm drains before it.
+pub fn next_period(fill: usize, calm: &mut u32, now: Duration) -> Duration {
+    if fill > BUSY_FILL {
+        *calm = 0;
+        return DRAIN_PERIOD;
+    }
+    if fill <= CALM_FILL {
+        *calm = calm.saturating_add(1);
+    } else {
+        *calm = 0;
+    }
+    if *calm >= CALM_DRAINS {
+        DRAIN_PERIOD_IDLE
+    } else {
+        now
+    }
+}
+
 /// The subscribers of every topic.
 struct Subs {
     state: tdyn_protocol::Sub<JointState>,
@@ -61,8 +92,9 @@ impl Subs {
     /// Empties every queue into `batch`. Force before state: a plant publishes the force of
     /// a cycle just before its state, so the file keeps that order. A queue that held its
     /// whole buffer may have overflowed since the last drain (the only way a safe-overflow
-    /// queue loses a sample): marked in `batch.full`.
-    fn drain(&self, batch: &mut Batch) -> Result<(), tdyn_protocol::BusError> {
+    /// queue loses a sample): marked in `batch.full`. Returns the largest number of samples
+    /// one topic gave.
+    fn drain(&self, batch: &mut Batch) -> Result<usize, tdyn_protocol::BusError> {
         let out = &mut batch.samples;
         let force = self.force.take_each(|s| out.push(Sample::Force(*s)))?;
         let state = self.state.take_each(|s| out.push(Sample::JointState(*s)))?;
@@ -83,7 +115,7 @@ impl Subs {
             cstatus >= ControllerStatus::MAX_BUFFER,
             pstatus >= PlantStatus::MAX_BUFFER,
         ];
-        Ok(())
+        Ok(force.max(state).max(torque).max(trace))
     }
 }
 
@@ -142,17 +174,20 @@ impl Recorder {
                         return Err(msg);
                     }
                 };
+                let mut period = DRAIN_PERIOD;
+                let mut calm = 0;
                 loop {
                     let last = stop_d.load(Ordering::Acquire);
                     let mut batch = Batch::default();
-                    subs.drain(&mut batch).map_err(|e| e.to_string())?;
+                    let fill = subs.drain(&mut batch).map_err(|e| e.to_string())?;
+                    period = next_period(fill, &mut calm, period);
                     if !batch.samples.is_empty() && tx.send(batch).is_err() {
                         return Err("the writer thread ended early".into());
                     }
                     if last {
                         return Ok(thread_cpu_s());
                     }
-                    std::thread::sleep(DRAIN_PERIOD);
+                    std::thread::sleep(period);
                 }
             })
             .map_err(|e| RecordError::Thread("drain", e.to_string()))?;
@@ -261,6 +296,27 @@ fn raise_drain_priority(fifo: bool) {
         if !(fifo && libc::sched_setscheduler(tid, libc::SCHED_FIFO, &param) == 0) {
             libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, DRAIN_NICE);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_drain_hurries_at_once_and_relaxes_only_after_a_calm_run() {
+        let mut calm = 0;
+        let mut p = DRAIN_PERIOD;
+        for _ in 0..CALM_DRAINS - 1 {
+            p = next_period(2, &mut calm, p);
+            assert_eq!(p, DRAIN_PERIOD);
+        }
+        p = next_period(1, &mut calm, p);
+        assert_eq!(p, DRAIN_PERIOD_IDLE, "1 kHz: relaxed");
+        // A fill in between keeps the current period; a burst hurries at once.
+        assert_eq!(next_period(8, &mut calm, p), DRAIN_PERIOD_IDLE);
+        assert_eq!(next_period(200, &mut calm, p), DRAIN_PERIOD);
+        assert_eq!(calm, 0);
     }
 }
 
