@@ -299,27 +299,6 @@ fn raise_drain_priority(fifo: bool) {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_drain_hurries_at_once_and_relaxes_only_after_a_calm_run() {
-        let mut calm = 0;
-        let mut p = DRAIN_PERIOD;
-        for _ in 0..CALM_DRAINS - 1 {
-            p = next_period(2, &mut calm, p);
-            assert_eq!(p, DRAIN_PERIOD);
-        }
-        p = next_period(1, &mut calm, p);
-        assert_eq!(p, DRAIN_PERIOD_IDLE, "1 kHz: relaxed");
-        // A fill in between keeps the current period; a burst hurries at once.
-        assert_eq!(next_period(8, &mut calm, p), DRAIN_PERIOD_IDLE);
-        assert_eq!(next_period(200, &mut calm, p), DRAIN_PERIOD);
-        assert_eq!(calm, 0);
-    }
-}
-
 fn write_loop(
     mut recording: Recording,
     rx: mpsc::Receiver<Batch>,
@@ -349,4 +328,25 @@ fn write_loop(
         ..RecordingSummary::default()
     };
     recording.close(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_drain_hurries_at_once_and_relaxes_only_after_a_calm_run() {
+        let mut calm = 0;
+        let mut p = DRAIN_PERIOD;
+        for _ in 0..CALM_DRAINS - 1 {
+            p = next_period(2, &mut calm, p);
+            assert_eq!(p, DRAIN_PERIOD);
+        }
+        p = next_period(1, &mut calm, p);
+        assert_eq!(p, DRAIN_PERIOD_IDLE, "1 kHz: relaxed");
+        // A fill in between keeps the current period; a burst hurries at once.
+        assert_eq!(next_period(8, &mut calm, p), DRAIN_PERIOD_IDLE);
+        assert_eq!(next_period(200, &mut calm, p), DRAIN_PERIOD);
+        assert_eq!(calm, 0);
+    }
 }

@@ -717,6 +717,7 @@ pub(crate) mod tests {
             skip_transports: false,
             warmup: 1000,
             round_trips: None,
+            recorder: false,
         }
     }
 
