@@ -359,3 +359,30 @@ fn tdyn_convert_turns_the_controllers_record_into_the_same_channels() {
         assert!(err.contains(what), "{err}");
     }
 }
+
+#[test]
+fn tdyn_record_refuses_bad_input_with_exit_2_and_says_what_to_do() {
+    let sb = Sandbox::new("rec_bad_input");
+    let existing = sb.write("taken.mcap", "precious");
+    let cases: [(&[&str], &str); 4] = [
+        (&["record"], "give --out FILE.mcap"),
+        (&["record", "--live", "8765"], "not ADDR:PORT"),
+        (
+            &["record", "--out", "/no/such/folder/x.mcap"],
+            "its folder does not exist",
+        ),
+        (
+            &["record", "--out", existing.to_str().unwrap()],
+            "exists already",
+        ),
+    ];
+    for (args, want) in cases {
+        let mut cmd = sb.command("tdyn");
+        cmd.args(args);
+        let o = run_with_timeout(cmd, SAFETY);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(want), "{args:?}: {err}");
+    }
+    assert_eq!(std::fs::read(&existing).unwrap(), b"precious");
+}
