@@ -48,19 +48,17 @@ pub fn running_robots(root: &str) -> Vec<String> {
 }
 
 /// The ports of one followed robot.
-struct Followed {
-    view: RobotView,
+struct Ports {
     _bus: Bus,
     c: Sub<ControllerStatus>,
     p: Sub<PlantStatus>,
     t: Sub<ControllerTrace>,
 }
 
-impl Followed {
-    fn open(cfg: &BusConfig) -> Result<Followed> {
+impl Ports {
+    fn open(cfg: &BusConfig) -> Result<Ports, tdyn_protocol::BusError> {
         let bus = Bus::open("tdyn-status-top", cfg)?;
-        Ok(Followed {
-            view: RobotView::new(&cfg.prefix),
+        Ok(Ports {
             c: bus.subscriber::<ControllerStatus>()?,
             p: bus.subscriber::<PlantStatus>()?,
             // The newest trace per tick is all the view needs.
@@ -68,13 +66,37 @@ impl Followed {
             _bus: bus,
         })
     }
+}
 
-    fn tick(&mut self) -> Result<()> {
-        let c = self.c.take_latest()?;
-        let p = self.p.take_latest()?;
-        let t = self.t.take_latest()?;
-        self.view.update(c, p, t);
-        Ok(())
+/// A robot on the screen: its view, and its ports unless they could not be opened (another
+/// user's robot, say), which the view then says instead of ending.
+struct Followed {
+    view: RobotView,
+    ports: Option<Ports>,
+}
+
+impl Followed {
+    fn open(cfg: &BusConfig) -> Followed {
+        let mut view = RobotView::new(&cfg.prefix);
+        let ports = Ports::open(cfg)
+            .map_err(|e| view.problem = Some(e.to_string()))
+            .ok();
+        Followed { view, ports }
+    }
+
+    fn tick(&mut self) {
+        let Some(ports) = &self.ports else { return };
+        let read = (|| -> Result<_, tdyn_protocol::BusError> {
+            Ok((
+                ports.c.take_latest()?,
+                ports.p.take_latest()?,
+                ports.t.take_latest()?,
+            ))
+        })();
+        match read {
+            Ok((c, p, t)) => self.view.update(c, p, t),
+            Err(e) => self.view.problem = Some(e.to_string()),
+        }
     }
 }
 
@@ -179,13 +201,13 @@ pub fn run(root: &str, only: Option<&BusConfig>, stop: &AtomicBool) -> Result<()
             robots.retain(|p, _| found.iter().any(|c| &c.prefix == p));
             for cfg in found {
                 if !robots.contains_key(&cfg.prefix) {
-                    robots.insert(cfg.prefix.clone(), Followed::open(&cfg)?);
+                    robots.insert(cfg.prefix.clone(), Followed::open(&cfg));
                 }
             }
             last_scan = Some(Instant::now());
         }
         for r in robots.values_mut() {
-            r.tick()?;
+            r.tick();
         }
         let views: Vec<RobotView> = robots.values().map(|r| r.view.clone()).collect();
         let (w, h) = Terminal::size();

@@ -32,6 +32,8 @@ pub struct RobotView {
     pub force_axis: Option<usize>,
     /// Wake-up latency p99 since start, one sample per new status [us].
     pub wake_p99_us: VecDeque<f64>,
+    /// Why the robot cannot be followed, if it cannot (its ports did not open).
+    pub problem: Option<String>,
     /// Cycles of the last status that went into `wake_p99_us`.
     last_status_cycles: Option<u64>,
 }
@@ -172,6 +174,9 @@ pub fn render(
     let spark_w = width.saturating_sub(LABEL + 2).max(8);
     for r in robots {
         lines.push(robot_line(r));
+        if let Some(p) = &r.problem {
+            lines.push(format!("  cannot follow it: {p}"));
+        }
         if let Some(c) = &r.controller {
             lines.push(format!("  {}", figures("wake-up", &c.wake_latency)));
             lines.push(format!("  {}", figures("compute", &c.compute)));
