@@ -29,7 +29,7 @@ use tracing::{info, warn};
 use crate::config::{Tick, Validated};
 use crate::core::safety::SafeReason;
 use crate::core::tracker::{Arrivals, Clocking, InputTracker, TrackerConfig};
-use crate::core::types::{Mode, StateSample};
+use crate::core::types::{Mode, StateSample, WrenchSample};
 use crate::core::{ControllerCore, CycleInput, CycleOutput};
 use crate::record::{LoopSummary, RecordHeader, RecordRow, RecordSink, RecordWriter};
 use events::EventLogger;
@@ -201,6 +201,12 @@ impl<'a> ControllerLoop<'a> {
     /// record threads, then applies the real-time setup. `None` when stopped while waiting.
     pub fn start(cfg: &'a Validated, opts: &'a RunOptions) -> Result<Option<Self>, RunError> {
         let claim = Claim::acquire(&opts.bus, Role::Controller)?;
+        // A record path that cannot be written fails now, not after the task.
+        let record_file = opts
+            .record
+            .as_deref()
+            .map(RecordWriter::create)
+            .transpose()?;
         let bus = Bus::open(
             &format!("tdyn-controller-{}", std::process::id()),
             &opts.bus,
@@ -232,6 +238,14 @@ impl<'a> ControllerLoop<'a> {
             Err(NotFound::NoForce) => return Err(RunError::NoForce { service }),
         };
         check_found(cfg, &found, &service)?;
+        // A URDF arm's contact loop is checked at the pose the plant starts in.
+        let tick_now = opts.tick.unwrap_or(sh.tick);
+        cfg.check_stability_at(&found.state.q_rad, found.lockstep, tick_now)
+            .map_err(|e| RunError::StartRefused {
+                file: e.file.clone(),
+                key: e.key.clone(),
+                detail: e.message.clone(),
+            })?;
         let lockstep = found.lockstep;
         let mut tick = opts.tick.unwrap_or(sh.tick);
         if lockstep && tick == Tick::Timer {
@@ -251,19 +265,16 @@ impl<'a> ControllerLoop<'a> {
         // Helper threads first: started after the real-time setup they would inherit the
         // loop's SCHED_FIFO priority and CPU.
         let logger = EventLogger::start();
-        let record = match &opts.record {
-            Some(path) => Some(RecordWriter::start(
-                path,
+        let record = match record_file {
+            Some(file) => Some(RecordWriter::start(
+                file,
                 &RecordHeader {
                     scenario: cfg.meta.name.clone(),
                     period_s: cfg.core.period_s,
                     tick: tick.name().to_string(),
                     plant_lockstep: lockstep,
                     dof: sh.dof,
-                    axes: crate::config::PLANAR2_AXES
-                        .iter()
-                        .map(|a| a.to_string())
-                        .collect(),
+                    axes: cfg.axis_names.iter().map(|a| a.to_string()).collect(),
                 },
             )?),
             None => None,
@@ -301,7 +312,7 @@ impl<'a> ControllerLoop<'a> {
             &found.force,
             now,
         );
-        let core = ControllerCore::new(cfg.core, cfg.build_law(), cfg.task);
+        let core = ControllerCore::new(cfg.core, cfg.build_law(&found.state.q_rad), cfg.task);
         Ok(Some(ControllerLoop {
             cfg,
             opts,
@@ -410,7 +421,7 @@ impl<'a> ControllerLoop<'a> {
         let trace = self.trace(&out, cmd.seq, wire_flags);
         self.ports.publish_trace(&trace);
         if let Some((_, sink)) = &mut self.record {
-            sink.push(row(&out, state, wire_flags));
+            sink.push(row(&out, state, self.tracker.good_force(), wire_flags));
         }
         if self.ports.bus_errors() > 0 && !self.bus_errors_logged {
             events::push(ring, events::BUS_ERROR, 0, self.cycle);
@@ -648,8 +659,11 @@ fn check_found(cfg: &Validated, found: &Found, service: &str) -> Result<(), RunE
     Ok(())
 }
 
-fn row(out: &CycleOutput, state: &StateSample, flags: u32) -> RecordRow {
+fn row(out: &CycleOutput, state: &StateSample, force: &WrenchSample, flags: u32) -> RecordRow {
+    let [fx, fy, fz] = force.force_n;
+    let [mx, my, mz] = force.moment_nm;
     RecordRow {
+        wrench_world: [fx, fy, fz, mx, my, mz],
         t_s: out.t_s,
         state_seq: state.seq,
         mode: mode_to_wire(out.mode) as u8,
