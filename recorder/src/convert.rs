@@ -3,9 +3,9 @@
 //!
 //! A record is the controller's view of each cycle, so the file has `/joint_states` and
 //! `/joint_state` (the state the cycle used; `tau_applied_nm` and `effort` are the torque the
-//! controller commanded, the record has no other), `/joint_torque` (`seq` = the cycle's index
-//! in the record, `answers_seq` = the state it used) and `/controller_trace`. It has no
-//! `/force_sensor` (the record keeps the force per task axis, in the trace) and no statuses.
+//! controller commanded, the record has no other), `/force_sensor` (the sensed wrench in world
+//! axes, as the law used it), `/joint_torque` (`seq` = the cycle's index in the record,
+//! `answers_seq` = the state it used) and `/controller_trace`. It has no statuses.
 //! Log time and every stamp are the task time; the `tdyn` metadata says so, and carries the
 //! record's header and loop summary.
 
@@ -13,12 +13,12 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use tdyn_controller::RunRecord;
-use tdyn_protocol::{ControllerTrace, JointState, JointTorque, MAX_DOF};
+use tdyn_protocol::{ControllerTrace, ForceSensor, JointState, JointTorque, MAX_DOF, sensor_flags};
 
 use crate::recording::{RecordError, Recording, RecordingOptions, RecordingSummary, Sample};
 
-/// The three samples of record row `index`.
-pub fn row_samples(rec: &RunRecord, index: usize) -> [Sample; 3] {
+/// The four samples of record row `index`.
+pub fn row_samples(rec: &RunRecord, index: usize) -> [Sample; 4] {
     let r = &rec.rows[index];
     let t_ns = (r.t_s * 1e9).round().max(0.0) as u64;
     let dof = rec.dof.min(MAX_DOF) as u32;
@@ -31,6 +31,16 @@ pub fn row_samples(rec: &RunRecord, index: usize) -> [Sample; 3] {
         qd_rad_s: r.qd_rad_s,
         tau_applied_nm: r.tau_nm,
         ..JointState::default()
+    };
+    let w = &r.wrench_world;
+    let force = ForceSensor {
+        seq: r.state_seq,
+        stamp_ns: t_ns,
+        components: 6,
+        force_n: [w[0], w[1], w[2]],
+        moment_nm: [w[3], w[4], w[5]],
+        status: sensor_flags::VALID,
+        ..ForceSensor::default()
     };
     let torque = JointTorque {
         seq: index as u64,
@@ -62,6 +72,7 @@ pub fn row_samples(rec: &RunRecord, index: usize) -> [Sample; 3] {
         ..ControllerTrace::default()
     };
     [
+        Sample::Force(force),
         Sample::JointState(state),
         Sample::Torque(torque),
         Sample::Trace(trace),

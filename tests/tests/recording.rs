@@ -339,6 +339,16 @@ fn tdyn_convert_turns_the_controllers_record_into_the_same_channels() {
         );
     }
     assert_eq!(of(&msgs, "/joint_torque").len(), csv.rows.len());
+    // The sensed wrench, world axes: its z is the paper's normal force.
+    let forces = by_key(&msgs, "/force_sensor", "seq");
+    for row in &csv.rows {
+        let k: u64 = row[csv.col("state_seq")].parse().unwrap();
+        assert_eq!(
+            row[csv.col("f_z_n")],
+            format!("{:.6}", f(&forces[&k]["force"]["z"])),
+            "state {k}"
+        );
+    }
     assert_eq!(metadata(&mcap)["tdyn"]["axes"], "y,z");
 
     // Bad input: not a record, an existing output.
