@@ -30,7 +30,8 @@ pub struct RobotView {
     pub force_d_n: VecDeque<f64>,
     /// Task axis shown as the normal one.
     pub force_axis: Option<usize>,
-    /// Wake-up latency p99 since start, one sample per new status [us].
+    /// Wake-up latency p99 over the run so far (the controller's status carries percentiles
+    /// since its start), one sample per new status [us].
     pub wake_p99_us: VecDeque<f64>,
     /// Why the robot cannot be followed, if it cannot (its ports did not open).
     pub problem: Option<String>,
@@ -170,7 +171,7 @@ pub fn render(
             "no robot is running under {root} (a controller or plant claims its prefix there); waiting"
         ));
     }
-    const LABEL: usize = 24;
+    const LABEL: usize = 30;
     let spark_w = width.saturating_sub(LABEL + 2).max(8);
     for r in robots {
         lines.push(robot_line(r));
@@ -211,7 +212,8 @@ pub fn render(
             let (lo, hi) = range(spark_w, &[&r.wake_p99_us]);
             lines.push(format!(
                 "  {:<LABEL$}{}",
-                format!("wake-up p99 {lo:.0}..{hi:.0} us"),
+                // The controller reports percentiles over its whole run, not per window.
+                format!("wake-up p99 so far {lo:.0}..{hi:.0} us"),
                 sparkline(&r.wake_p99_us, spark_w, lo, hi)
             ));
         }
@@ -343,7 +345,7 @@ mod tests {
             "misses 2",
             "p99    80.0",
             "normal force (task axis 2 of 2): -99.00 N, set-point -100.00 N",
-            "wake-up p99 80..80 us",
+            "wake-up p99 so far 80..80 us",
             "plant applying",
         ] {
             assert!(text.contains(want), "{want:?} not in:\n{text}");
