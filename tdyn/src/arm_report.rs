@@ -207,7 +207,7 @@ impl ArmPhases {
 pub struct ArmContext {
     /// The controller's model, when it is a URDF arm (its tool frame at the start is a tool
     /// task frame).
-    arm: Option<UrdfArm>,
+    arm: Option<Box<UrdfArm>>,
     dof: usize,
     tool_link: String,
     axes: Vec<CartesianAxis>,

@@ -343,7 +343,9 @@ fn bad_input_table_is_refused_at_start_with_exit_2_naming_the_key() {
             "expected exactly 2 values",
         ),
     ];
-    let mut file_cases: Vec<(&str, &str, Option<String>, Vec<String>, &str)> = cases
+    // (name, binary, scenario text or none, extra arguments, expected text)
+    type Case<'a> = (&'a str, &'a str, Option<String>, Vec<String>, &'a str);
+    let mut file_cases: Vec<Case> = cases
         .into_iter()
         .map(|(n, b, t, a, w)| (n, b, Some(t), a, w))
         .collect();
