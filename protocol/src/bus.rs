@@ -144,12 +144,12 @@ impl Bus {
             self.node
                 .service_builder(&name)
                 .publish_subscribe::<T>()
-                .enable_safe_overflow(true)
+                .enable_safe_overflow(qos::SAFE_OVERFLOW)
                 .subscriber_max_buffer_size(T::MAX_BUFFER)
-                .history_size(0)
-                .max_publishers(1)
-                .max_subscribers(8)
-                .max_nodes(16)
+                .history_size(qos::HISTORY_SIZE)
+                .max_publishers(qos::MAX_PUBLISHERS)
+                .max_subscribers(qos::MAX_SUBSCRIBERS)
+                .max_nodes(qos::MAX_NODES)
                 .open_or_create()
         };
         let half_created = |e: &PublishSubscribeOpenOrCreateError| {
@@ -172,7 +172,7 @@ impl Bus {
             other => other,
         }
         .map_err(|e| BusError::Service {
-            reason: explain_pubsub(&e, &self.cfg),
+            reason: explain_pubsub::<T>(&e, &self.cfg),
             service,
         })
     }
@@ -197,9 +197,9 @@ impl Bus {
             self.node
                 .service_builder(&name)
                 .event()
-                .max_notifiers(4)
-                .max_listeners(8)
-                .max_nodes(16)
+                .max_notifiers(qos::EVENT_MAX_NOTIFIERS)
+                .max_listeners(qos::EVENT_MAX_LISTENERS)
+                .max_nodes(qos::EVENT_MAX_NODES)
                 .open_or_create()
         };
         let half_created = |e: &EventOpenOrCreateError| {
@@ -220,8 +220,8 @@ impl Bus {
             other => other,
         }
         .map_err(|e| BusError::Service {
+            reason: explain_event(&e, &self.cfg, &service),
             service,
-            reason: format!("event service: {e:?}"),
         })
     }
 
@@ -236,7 +236,7 @@ impl Bus {
         let publisher = self
             .pubsub::<T>()?
             .publisher_builder()
-            .max_loaned_samples(1)
+            .max_loaned_samples(qos::PUBLISHER_MAX_LOANED_SAMPLES)
             .create()
             .map_err(|e| port_err("publisher", format!("{e:?}: a topic has one publisher, and another process already publishes it: is another controller or plant running on prefix {:?}? (tdyn status --prefix {} shows who)", self.cfg.prefix, self.cfg.prefix)))?;
         let notifier = if T::NOTIFY {
@@ -327,26 +327,402 @@ type PortFactoryPubSub<T> =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
 type PortFactoryEvent = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
 
-fn explain_pubsub(e: &PublishSubscribeOpenOrCreateError, cfg: &BusConfig) -> String {
+/// The settings every tdyn service is created with, and what tdyn asks of a service that
+/// another program created first. iceoryx2 lets the first process to open a service fix its
+/// settings; a later one only states minimum requirements (`protocol/PROTOCOL.md`, section 2).
+pub mod qos {
+    /// Publish-subscribe: a full reader buffer overwrites its oldest sample, so a publisher
+    /// never blocks on a slow or dead reader (required exactly).
+    pub const SAFE_OVERFLOW: bool = true;
+    /// Publish-subscribe: samples replayed to a late subscriber (none: readers want the
+    /// newest value and find it within a period).
+    pub const HISTORY_SIZE: usize = 0;
+    /// Publish-subscribe: publishers per topic (one plant, one controller per robot).
+    pub const MAX_PUBLISHERS: usize = 1;
+    /// Publish-subscribe: subscribers per topic (controller, recorders, `tdyn status`).
+    pub const MAX_SUBSCRIBERS: usize = 8;
+    /// Publish-subscribe: processes (nodes) per topic.
+    pub const MAX_NODES: usize = 16;
+    /// Samples a publisher may hold on loan at once (per port, not a service setting).
+    pub const PUBLISHER_MAX_LOANED_SAMPLES: usize = 1;
+    /// Event: notifiers per event service (the topic's one publisher, with room for a
+    /// restart before the dead one is cleaned up).
+    pub const EVENT_MAX_NOTIFIERS: usize = 4;
+    /// Event: listeners per event service.
+    pub const EVENT_MAX_LISTENERS: usize = 8;
+    /// Event: processes (nodes) per event service.
+    pub const EVENT_MAX_NODES: usize = 16;
+}
+
+/// What a publish-subscribe service says about itself: its static configuration, fixed by
+/// whichever process created it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PubSubFacts {
+    /// Payload type name (`tdyn.v2.JointState`).
+    pub payload_type: String,
+    /// Payload size [bytes].
+    pub payload_size: usize,
+    /// Payload alignment [bytes].
+    pub payload_alignment: usize,
+    /// User header type name (`()` for tdyn: no user header).
+    pub user_header_type: String,
+    /// User header size [bytes].
+    pub user_header_size: usize,
+    /// User header alignment [bytes].
+    pub user_header_alignment: usize,
+    /// Safe overflow.
+    pub safe_overflow: bool,
+    /// History size.
+    pub history_size: usize,
+    /// Largest buffer a subscriber may ask for.
+    pub subscriber_max_buffer_size: usize,
+    /// Samples a subscriber may borrow at once.
+    pub subscriber_max_borrowed_samples: usize,
+    /// Publishers.
+    pub max_publishers: usize,
+    /// Subscribers.
+    pub max_subscribers: usize,
+    /// Nodes.
+    pub max_nodes: usize,
+}
+
+/// What an event service says about itself.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct EventFacts {
+    /// Notifiers.
+    pub max_notifiers: usize,
+    /// Listeners.
+    pub max_listeners: usize,
+    /// Nodes.
+    pub max_nodes: usize,
+    /// Largest event id.
+    pub event_id_max_value: usize,
+    /// Deadline [ns], if any.
+    pub deadline_ns: Option<u128>,
+    /// Event id raised when a notifier is created, if any.
+    pub notifier_created_event: Option<usize>,
+    /// Event id raised when a notifier is dropped, if any.
+    pub notifier_dropped_event: Option<usize>,
+    /// Event id raised when a notifier's process died, if any.
+    pub notifier_dead_event: Option<usize>,
+}
+
+fn static_details(
+    cfg: &BusConfig,
+    service: &str,
+    pattern: MessagingPattern,
+) -> Option<iceoryx2::service::static_config::StaticConfig> {
+    let iox = cfg.iceoryx_config().ok()?;
+    let name: ServiceName = service.try_into().ok()?;
+    ipc::Service::details(&name, &iox, pattern)
+        .ok()
+        .flatten()
+        .map(|d| d.static_details)
+}
+
+/// The static configuration of the publish-subscribe service `service` of the robot of
+/// `cfg`, if it exists (whoever created it). Reads files; not for the real-time loop.
+pub fn pubsub_facts(cfg: &BusConfig, service: &str) -> Option<PubSubFacts> {
+    let d = static_details(cfg, service, MessagingPattern::PublishSubscribe)?;
+    let ps = d.publish_subscribe();
+    let t = ps.message_type_details();
+    Some(PubSubFacts {
+        payload_type: t.payload.type_name().to_string(),
+        payload_size: t.payload.size(),
+        payload_alignment: t.payload.alignment(),
+        user_header_type: t.user_header.type_name().to_string(),
+        user_header_size: t.user_header.size(),
+        user_header_alignment: t.user_header.alignment(),
+        safe_overflow: ps.has_safe_overflow(),
+        history_size: ps.history_size(),
+        subscriber_max_buffer_size: ps.subscriber_max_buffer_size(),
+        subscriber_max_borrowed_samples: ps.subscriber_max_borrowed_samples(),
+        max_publishers: ps.max_publishers(),
+        max_subscribers: ps.max_subscribers(),
+        max_nodes: ps.max_nodes(),
+    })
+}
+
+/// The static configuration of the event service `service` of the robot of `cfg`, if it
+/// exists. Reads files; not for the real-time loop.
+pub fn event_facts(cfg: &BusConfig, service: &str) -> Option<EventFacts> {
+    let d = static_details(cfg, service, MessagingPattern::Event)?;
+    let ev = d.event();
+    Some(EventFacts {
+        max_notifiers: ev.max_notifiers(),
+        max_listeners: ev.max_listeners(),
+        max_nodes: ev.max_nodes(),
+        event_id_max_value: ev.event_id_max_value(),
+        deadline_ns: ev.deadline().map(|d| d.as_nanos()),
+        notifier_created_event: ev.notifier_created_event().map(|e| e.as_value()),
+        notifier_dropped_event: ev.notifier_dropped_event().map(|e| e.as_value()),
+        notifier_dead_event: ev.notifier_dead_event().map(|e| e.as_value()),
+    })
+}
+
+/// The payload type this build speaks on topic `T`: name, size, alignment.
+pub fn expected_type<T: Topic>() -> (&'static str, usize, usize) {
+    // SAFETY: `type_name` only returns the name given by `#[type_name]`; its safety contract
+    // concerns implementors (same layout across languages), which `payload.rs` upholds.
+    let name = unsafe { <T as ZeroCopySend>::type_name() };
+    (name, core::mem::size_of::<T>(), core::mem::align_of::<T>())
+}
+
+/// The files of one iceoryx2 file prefix found on this machine, and the services they hold.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PrefixInUse {
+    /// The iceoryx2 file prefix (`iox2_tdyn_`).
+    pub file_prefix: String,
+    /// Names of its services under the root (empty when only `/dev/shm` has its files: its
+    /// processes use another iceoryx2 root).
+    pub services: Vec<String>,
+}
+
+/// The iceoryx2 file prefixes with files on this machine: services under `root` (read from
+/// `<root>services/`) and shared memory in `/dev/shm` (which ignores the root). For the
+/// message of a controller that finds no plant; reads directories, not for the loop.
+pub fn prefixes_in_use(root: &str) -> Vec<PrefixInUse> {
+    let mut found: Vec<PrefixInUse> = Vec::new();
+    let mut note = |prefix: &str| {
+        if !found.iter().any(|p| p.file_prefix == prefix) {
+            found.push(PrefixInUse {
+                file_prefix: prefix.to_string(),
+                services: Vec::new(),
+            });
+        }
+    };
+    let names = |dir: &str| -> Vec<String> {
+        std::fs::read_dir(dir)
+            .map(|rd| {
+                rd.flatten()
+                    .map(|e| e.file_name().to_string_lossy().into_owned())
+                    .collect()
+            })
+            .unwrap_or_default()
+    };
+    // `<file prefix><40 hex digits of the service hash>.service`
+    let mut service_names = names(&format!("{root}services"));
+    service_names.sort();
+    for n in &service_names {
+        if let Some(stem) = n.strip_suffix(".service")
+            && stem.len() > 40
+            && stem.is_char_boundary(stem.len() - 40)
+            && stem[stem.len() - 40..]
+                .bytes()
+                .all(|b| b.is_ascii_hexdigit())
+        {
+            note(&stem[..stem.len() - 40]);
+        }
+    }
+    // `/dev/shm/<file prefix><40 hex digits>_...`: the first run of 40 hex digits between
+    // underscores ends the prefix.
+    let mut shm = names("/dev/shm");
+    shm.sort();
+    for n in &shm {
+        // Every prefix ever used leaves a 16-byte `global_mgmt` file for good: not a sign of
+        // a live robot.
+        if n.ends_with(".global_mgmt") {
+            continue;
+        }
+        let b = n.as_bytes();
+        if let Some(i) = (1..b.len().saturating_sub(40)).find(|&i| {
+            b[i - 1] == b'_' && b[i + 40] == b'_' && b[i..i + 40].iter().all(u8::is_ascii_hexdigit)
+        }) && n.starts_with("iox2_")
+        {
+            note(&n[..i]);
+        }
+    }
+    for p in &mut found {
+        let mut iox = iceoryx2::config::Config::default();
+        let (Ok(fp), Ok(r)) = (
+            FileName::new(p.file_prefix.as_bytes()),
+            Path::new(root.as_bytes()),
+        ) else {
+            continue;
+        };
+        iox.global.prefix = fp;
+        iox.global.set_root_path(&r);
+        let mut services = Vec::new();
+        let _ = ipc::Service::list(&iox, |d| {
+            services.push(d.static_details.name().to_string());
+            CallbackProgression::Continue
+        });
+        services.sort();
+        services.dedup();
+        p.services = services;
+    }
+    found
+}
+
+/// What the robot of `cfg` should look like, next to what is in use: for the message of a
+/// reader that waited in vain for `service`. Names every file prefix and service prefix
+/// found, and says which one holds `service` under the wrong file prefix.
+pub fn describe_prefixes_in_use(cfg: &BusConfig, service: &str) -> String {
+    let found = prefixes_in_use(&cfg.root);
+    let own = cfg.file_prefix();
+    let mut parts = Vec::new();
+    let mut misplaced = None;
+    let mut other_root = false;
+    for p in &found {
+        let prefixes: Vec<&str> = {
+            let mut v: Vec<&str> = p
+                .services
+                .iter()
+                .filter_map(|s| s.rsplit_once('/').map(|(pre, _)| pre))
+                .collect();
+            v.sort();
+            v.dedup();
+            v
+        };
+        if p.file_prefix != own && p.services.iter().any(|s| s == service) {
+            misplaced = Some(p.file_prefix.clone());
+        }
+        if p.file_prefix == own && p.services.is_empty() {
+            other_root = true;
+        }
+        parts.push(if p.services.is_empty() {
+            format!(
+                "file prefix {} (shared memory only: its processes use another iceoryx2 root than {})",
+                p.file_prefix, cfg.root
+            )
+        } else {
+            format!(
+                "file prefix {} with service prefix{} {}",
+                p.file_prefix,
+                if prefixes.len() == 1 { "" } else { "es" },
+                prefixes
+                    .iter()
+                    .map(|p| format!("{p:?}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
+        });
+    }
+    // Parallel tests can leave many robots on one machine: name a few, count the rest.
+    const SHOWN: usize = 8;
+    let more = parts.len().saturating_sub(SHOWN);
+    parts.truncate(SHOWN);
+    if more > 0 {
+        parts.push(format!("and {more} more"));
+    }
+    let mut text = if parts.is_empty() {
+        format!(
+            "no iceoryx2 files of any robot under {} or in /dev/shm: nothing runs",
+            cfg.root
+        )
+    } else {
+        format!("in use on this machine: {}", parts.join("; "))
+    };
+    if other_root {
+        text.push_str(&format!(
+            "; this robot's file prefix {own} has shared memory in /dev/shm but no services under {}: its plant uses another iceoryx2 root (set the same $TDYN_IOX_ROOT for both)",
+            cfg.root
+        ));
+    }
+    if let Some(fp) = misplaced {
+        text.push_str(&format!(
+            "; {service:?} exists under file prefix {fp}, but prefix {:?} must use the iceoryx2 file prefix {own} (global.prefix; '/' in a prefix becomes '+'): fix the bridge's iceoryx2 config",
+            cfg.prefix
+        ));
+    }
+    text
+}
+
+fn explain_pubsub<T: Topic>(e: &PublishSubscribeOpenOrCreateError, cfg: &BusConfig) -> String {
     use PublishSubscribeCreateError as C;
     use PublishSubscribeOpenError as O;
+    let service = cfg.service_name::<T>();
+    let facts = || pubsub_facts(cfg, &service);
+    let created_by_other = |setting: &str, has: String, needs: String| {
+        format!(
+            "the service exists with {setting} = {has}, tdyn needs {needs}: the program that created it first fixed its settings (see protocol/PROTOCOL.md, section 2); stop it and create the service with tdyn's settings, or use another --prefix"
+        )
+    };
+    let unknown = || "?".to_string();
     match e {
-        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(O::IncompatibleTypes) => format!(
-            "the peer uses another payload type: it speaks another tdyn protocol version (this build speaks v{PROTOCOL_VERSION}); build both sides from the same tdyn release"
-        ),
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(O::IncompatibleTypes) => {
+            let (name, size, align) = expected_type::<T>();
+            let expected = format!(
+                "this build expects payload type {name:?} (size {size} bytes, alignment {align}) of tdyn protocol v{PROTOCOL_VERSION}"
+            );
+            match facts() {
+                None => format!("the peer uses another payload type; {expected}"),
+                Some(f) if f.user_header_type != "()" || f.user_header_size != 0 => format!(
+                    "the service has a user header of type {:?} (size {}, alignment {}); tdyn sends none (type \"()\", size 0, alignment 1): create the service without a user header",
+                    f.user_header_type, f.user_header_size, f.user_header_alignment
+                ),
+                Some(f) if f.payload_type != name || f.payload_size != size => format!(
+                    "the service carries payload type {:?} (size {} bytes, alignment {}), {expected}: {}",
+                    f.payload_type,
+                    f.payload_size,
+                    f.payload_alignment,
+                    if f.payload_type != name {
+                        "a peer of another tdyn release, or a bridge with a wrong type name; use the type names of protocol/PROTOCOL.md"
+                    } else {
+                        "the same type name with another size: compare the bridge's struct field by field with protocol/PROTOCOL.md"
+                    }
+                ),
+                Some(f) if f.payload_alignment < align => format!(
+                    "the service carries {name:?} with alignment {}, tdyn needs at least {align}: declare the struct with its natural alignment (no packing)",
+                    f.payload_alignment
+                ),
+                Some(_) => format!(
+                    "payload and user header match ({name:?}, {size} bytes), so iceoryx2's own message header differs: the peer uses another iceoryx2 version than tdyn's 0.10"
+                ),
+            }
+        }
         PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(O::InsufficientPermissions)
         | PublishSubscribeOpenOrCreateError::PublishSubscribeCreateError(C::InsufficientPermissions) => {
             "the service belongs to another user; run every tdyn process of one robot under the same account (see deploy/systemd/README.md)".to_string()
         }
-        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
-            O::IncompatibleOverflowBehavior
-            | O::DoesNotSupportRequestedMinBufferSize
-            | O::DoesNotSupportRequestedAmountOfPublishers
-            | O::DoesNotSupportRequestedAmountOfSubscribers
-            | O::DoesNotSupportRequestedAmountOfNodes,
-        ) => format!(
-            "the service exists with other settings ({e:?}): it was created by a program that is not tdyn v{PROTOCOL_VERSION}; stop it or use another --prefix"
-        ),
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(O::IncompatibleOverflowBehavior) => {
+            created_by_other(
+                "safe overflow",
+                facts().map_or_else(unknown, |f| f.safe_overflow.to_string()),
+                qos::SAFE_OVERFLOW.to_string(),
+            )
+        }
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(O::DoesNotSupportRequestedMinBufferSize) => {
+            created_by_other(
+                "subscriber_max_buffer_size",
+                facts().map_or_else(unknown, |f| f.subscriber_max_buffer_size.to_string()),
+                format!("at least {}", T::MAX_BUFFER),
+            )
+        }
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(O::DoesNotSupportRequestedMinHistorySize) => {
+            created_by_other(
+                "history_size",
+                facts().map_or_else(unknown, |f| f.history_size.to_string()),
+                format!("at least {}", qos::HISTORY_SIZE),
+            )
+        }
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(O::DoesNotSupportRequestedAmountOfPublishers) => {
+            created_by_other(
+                "max_publishers",
+                facts().map_or_else(unknown, |f| f.max_publishers.to_string()),
+                format!("at least {}", qos::MAX_PUBLISHERS),
+            )
+        }
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(O::DoesNotSupportRequestedAmountOfSubscribers) => {
+            created_by_other(
+                "max_subscribers",
+                facts().map_or_else(unknown, |f| f.max_subscribers.to_string()),
+                format!("at least {}", qos::MAX_SUBSCRIBERS),
+            )
+        }
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(O::DoesNotSupportRequestedAmountOfNodes) => {
+            created_by_other(
+                "max_nodes",
+                facts().map_or_else(unknown, |f| f.max_nodes.to_string()),
+                format!("at least {}", qos::MAX_NODES),
+            )
+        }
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(O::ExceedsMaxNumberOfNodes) => {
+            format!(
+                "the service already has its most processes (max_nodes = {}): close the readers you do not need",
+                facts().map_or_else(unknown, |f| f.max_nodes.to_string())
+            )
+        }
         PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(O::ServiceInCorruptedState)
         | PublishSubscribeOpenOrCreateError::PublishSubscribeCreateError(
             C::ServiceInCorruptedState | C::HangsInCreation,
@@ -358,6 +734,43 @@ fn explain_pubsub(e: &PublishSubscribeOpenOrCreateError, cfg: &BusConfig) -> Str
             fp = cfg.file_prefix()
         ),
         other => format!("{other:?}"),
+    }
+}
+
+fn explain_event(e: &EventOpenOrCreateError, cfg: &BusConfig, service: &str) -> String {
+    use EventOpenError as O;
+    let facts = || event_facts(cfg, service);
+    let show = |v: Option<String>| v.unwrap_or_else(|| "?".to_string());
+    let other = |setting: &str, has: String, needs: String| {
+        format!(
+            "the event service exists with {setting} = {has}, tdyn needs {needs}: the program that created it first fixed its settings (see protocol/PROTOCOL.md, section 2); stop it and create the service with tdyn's settings, or use another --prefix"
+        )
+    };
+    match e {
+        EventOpenOrCreateError::EventOpenError(O::DoesNotSupportRequestedAmountOfNotifiers) => other(
+            "max_notifiers",
+            show(facts().map(|f| f.max_notifiers.to_string())),
+            format!("at least {}", qos::EVENT_MAX_NOTIFIERS),
+        ),
+        EventOpenOrCreateError::EventOpenError(O::DoesNotSupportRequestedAmountOfListeners) => other(
+            "max_listeners",
+            show(facts().map(|f| f.max_listeners.to_string())),
+            format!("at least {}", qos::EVENT_MAX_LISTENERS),
+        ),
+        EventOpenOrCreateError::EventOpenError(O::DoesNotSupportRequestedAmountOfNodes) => other(
+            "max_nodes",
+            show(facts().map(|f| f.max_nodes.to_string())),
+            format!("at least {}", qos::EVENT_MAX_NODES),
+        ),
+        EventOpenOrCreateError::EventOpenError(O::ExceedsMaxNumberOfNodes) => format!(
+            "the event service already has its most processes (max_nodes = {}): close the readers you do not need",
+            show(facts().map(|f| f.max_nodes.to_string()))
+        ),
+        EventOpenOrCreateError::EventOpenError(O::InsufficientPermissions)
+        | EventOpenOrCreateError::EventCreateError(EventCreateError::InsufficientPermissions) => {
+            "the event service belongs to another user; run every tdyn process of one robot under the same account (see deploy/systemd/README.md)".to_string()
+        }
+        other => format!("event service: {other:?}"),
     }
 }
 

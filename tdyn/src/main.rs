@@ -14,6 +14,7 @@
 
 mod analyze;
 mod design;
+mod figures;
 mod plots;
 mod report;
 mod run;
@@ -61,6 +62,9 @@ enum Cmd {
     BenchEcho(tdyn_bench::EchoArgs),
     /// Print the latest controller and plant status of a running robot (--watch to follow).
     Status(status::StatusArgs),
+    /// Internal: the physics figures of a controller record as JSON (runs of other plants).
+    #[command(name = "record-figures", hide = true)]
+    RecordFigures(figures::FiguresArgs),
 }
 
 /// The exit code of an error: bad input 2, a failed run its own code, ctrl-c 130, else 1.
@@ -119,6 +123,10 @@ fn main() -> ExitCode {
         Cmd::Bench(args) => tdyn_bench::run(&args, stop).map(|()| 0),
         Cmd::BenchEcho(args) => tdyn_bench::echo_main(args).map(|()| 0),
         Cmd::Status(args) => status::run(&args, &stop).map(|()| 0),
+        Cmd::RecordFigures(args) => figures::run(&args).map(|json| {
+            println!("{json}");
+            0
+        }),
     };
     match result {
         Ok(code) => ExitCode::from(code),

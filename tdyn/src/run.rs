@@ -409,7 +409,7 @@ pub fn ending(outcome: &RunOutcome) -> (Vec<String>, u8) {
 }
 
 /// Contact force and lift-off times of the scenario's task (for the figures).
-fn phases_of(ctrl: &Validated) -> Phases {
+pub(crate) fn phases_of(ctrl: &Validated) -> Phases {
     let sp0 = ctrl.task.at(0.0);
     // The lift-off is the last change of the force setpoint.
     let end = ctrl.task.settled_after_s();

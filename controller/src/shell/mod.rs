@@ -60,7 +60,7 @@ pub enum RunError {
     Claimed(#[from] ClaimError),
     /// No plant answered within `controller.wait_for_plant_s`.
     #[error(
-        "no joint_state arrived on {service} within {waited_s} s: start plant-sim (or your bridge) with --prefix {prefix}, or raise controller.wait_for_plant_s"
+        "no joint_state arrived on {service} (iceoryx2 file prefix {file_prefix}, root {root}) within {waited_s} s; {in_use}. Start plant-sim (or your bridge) with --prefix {prefix}, or raise controller.wait_for_plant_s"
     )]
     NoPlant {
         /// Service waited on.
@@ -69,6 +69,13 @@ pub enum RunError {
         waited_s: f64,
         /// Prefix in use.
         prefix: String,
+        /// The iceoryx2 file prefix this controller uses.
+        file_prefix: String,
+        /// The iceoryx2 root.
+        root: String,
+        /// The iceoryx2 file and service prefixes found on this machine (a bridge with a
+        /// wrong file prefix or root shows here).
+        in_use: String,
     },
     /// States came but no force reading of the same cycle.
     #[error(
@@ -224,9 +231,12 @@ impl<'a> ControllerLoop<'a> {
             Err(NotFound::Stopped) => return Ok(None),
             Err(NotFound::NoState) => {
                 return Err(RunError::NoPlant {
+                    in_use: tdyn_protocol::bus::describe_prefixes_in_use(&opts.bus, &service),
                     service,
                     waited_s: sh.wait_for_plant_ns as f64 * 1e-9,
                     prefix: opts.bus.prefix.clone(),
+                    file_prefix: opts.bus.file_prefix(),
+                    root: opts.bus.root.clone(),
                 });
             }
             Err(NotFound::NoForce) => return Err(RunError::NoForce { service }),
@@ -239,6 +249,16 @@ impl<'a> ControllerLoop<'a> {
                 "the plant runs in lockstep and waits for each torque; using tick = \"state\" instead of \"timer\""
             );
             tick = Tick::State;
+        }
+        if !found.state_events && tick == Tick::State {
+            warn!(
+                "joint_state samples arrive on {service} without its event (the event service of the same name): with tick = \"state\"{} every cycle waits for an event that never comes (up to 100 ms); the plant or bridge must notify the joint_state event after each publish (protocol/PROTOCOL.md, section 4)",
+                if lockstep {
+                    " against a lockstep plant"
+                } else {
+                    ""
+                }
+            );
         }
         info!(
             "plant found (seq {}, {}); tick = {}, period {} us, task {} s",
@@ -617,6 +637,21 @@ fn check_found(cfg: &Validated, found: &Found, service: &str) -> Result<(), RunE
             detail: format!(
                 "it speaks protocol v{}, this controller v{PROTOCOL_VERSION}; build both from the same tdyn release",
                 found.version
+            ),
+        });
+    }
+    let components = found.force.components;
+    let needed = if cfg.limits.needs_moment { 6 } else { 3 };
+    if !(components == 3 || components == 6) || components < needed {
+        return Err(RunError::PeerMismatch {
+            service: service.to_string(),
+            detail: format!(
+                "its force_sensor reports components = {components}; this controller needs {needed} ({}); a bridge sets 3 for a force sensor, 6 for force and moment, and 3 with zeros without a sensor",
+                if needed == 6 {
+                    "its task has a rotational force axis, so force and moment"
+                } else {
+                    "the force, in world axes"
+                }
             ),
         });
     }

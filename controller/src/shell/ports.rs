@@ -40,6 +40,9 @@ pub struct Found {
     pub version: u32,
     /// Its joints.
     pub dof: u32,
+    /// Whether its joint_state came with the joint_state event (needed by `tick = "state"`
+    /// and a lockstep plant).
+    pub state_events: bool,
 }
 
 /// Why the wait for the plant ended without one.
@@ -85,6 +88,7 @@ impl Ports {
         let mut notice_ns = t0;
         let mut state: Option<JointState> = None;
         let mut force: Option<ForceSensor> = None;
+        let mut events = false;
         loop {
             if stop.load(Ordering::Relaxed) {
                 return Err(NotFound::Stopped);
@@ -99,12 +103,16 @@ impl Ports {
                 && s.seq == f.seq
                 && s.plant_id == f.plant_id
             {
+                // The event is raised just after the sample it announces: a plant that raises
+                // it has done so within a moment (or did already while we waited).
+                events = events || self.wait_state(Duration::from_millis(250));
                 return Ok(Found {
                     state: state_from_wire(&s),
                     force: force_from_wire(&f),
                     lockstep: s.status & plant_flags::LOCKSTEP != 0,
                     version: s.version,
                     dof: s.dof,
+                    state_events: events,
                 });
             }
             let now = monotonic_ns();
@@ -119,7 +127,7 @@ impl Ports {
                 info!("still waiting for joint_state and force_sensor on {service} ...");
                 notice_ns = now;
             }
-            self.wait_state(Duration::from_millis(20));
+            events |= self.wait_state(Duration::from_millis(20));
         }
     }
 
