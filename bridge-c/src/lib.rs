@@ -112,7 +112,8 @@ pub const TDYN_PLANT_LOCKSTEP: u32 = 1 << 5;
 /// Plant flag: a simulator, not real drives.
 pub const TDYN_PLANT_SIMULATED: u32 = 1 << 0;
 
-/// `tdyn_reading.sensor_faults`: the force reading is not valid.
+/// `tdyn_reading.sensor_faults`: the force reading is not valid (clears the wire's VALID
+/// flag; today's controller judges the values, not the flag: see protocol/PROTOCOL.md).
 pub const TDYN_SENSOR_FAULT_INVALID: u32 = 1;
 /// `tdyn_reading.sensor_faults`: the force sensor saturated.
 pub const TDYN_SENSOR_FAULT_SATURATED: u32 = 2;

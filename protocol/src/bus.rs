@@ -468,68 +468,42 @@ pub fn expected_type<T: Topic>() -> (&'static str, usize, usize) {
     (name, core::mem::size_of::<T>(), core::mem::align_of::<T>())
 }
 
-/// The files of one iceoryx2 file prefix found on this machine, and the services they hold.
+/// The services of one iceoryx2 file prefix found under a root.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct PrefixInUse {
     /// The iceoryx2 file prefix (`iox2_tdyn_`).
     pub file_prefix: String,
-    /// Names of its services under the root (empty when only `/dev/shm` has its files: its
-    /// processes use another iceoryx2 root).
+    /// Names of its services.
     pub services: Vec<String>,
 }
 
-/// The iceoryx2 file prefixes with files on this machine: services under `root` (read from
-/// `<root>services/`) and shared memory in `/dev/shm` (which ignores the root). For the
-/// message of a controller that finds no plant; reads directories, not for the loop.
+/// The iceoryx2 file prefixes with services under `root` (read from `<root>services/`,
+/// whose files are `<file prefix><40 hex digits of the service hash>.service`), and their
+/// services' names. For the message of a controller that finds no plant; reads directories,
+/// not for the loop.
 pub fn prefixes_in_use(root: &str) -> Vec<PrefixInUse> {
+    let mut names: Vec<String> = std::fs::read_dir(format!("{root}services"))
+        .map(|rd| {
+            rd.flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .collect()
+        })
+        .unwrap_or_default();
+    names.sort();
     let mut found: Vec<PrefixInUse> = Vec::new();
-    let mut note = |prefix: &str| {
-        if !found.iter().any(|p| p.file_prefix == prefix) {
-            found.push(PrefixInUse {
-                file_prefix: prefix.to_string(),
-                services: Vec::new(),
-            });
-        }
-    };
-    let names = |dir: &str| -> Vec<String> {
-        std::fs::read_dir(dir)
-            .map(|rd| {
-                rd.flatten()
-                    .map(|e| e.file_name().to_string_lossy().into_owned())
-                    .collect()
-            })
-            .unwrap_or_default()
-    };
-    // `<file prefix><40 hex digits of the service hash>.service`
-    let mut service_names = names(&format!("{root}services"));
-    service_names.sort();
-    for n in &service_names {
+    for n in &names {
         if let Some(stem) = n.strip_suffix(".service")
             && stem.len() > 40
             && stem.is_char_boundary(stem.len() - 40)
-            && stem[stem.len() - 40..]
-                .bytes()
-                .all(|b| b.is_ascii_hexdigit())
+            && stem[stem.len() - 40..].bytes().all(|b| b.is_ascii_hexdigit())
         {
-            note(&stem[..stem.len() - 40]);
-        }
-    }
-    // `/dev/shm/<file prefix><40 hex digits>_...`: the first run of 40 hex digits between
-    // underscores ends the prefix.
-    let mut shm = names("/dev/shm");
-    shm.sort();
-    for n in &shm {
-        // Every prefix ever used leaves a 16-byte `global_mgmt` file for good: not a sign of
-        // a live robot.
-        if n.ends_with(".global_mgmt") {
-            continue;
-        }
-        let b = n.as_bytes();
-        if let Some(i) = (1..b.len().saturating_sub(40)).find(|&i| {
-            b[i - 1] == b'_' && b[i + 40] == b'_' && b[i..i + 40].iter().all(u8::is_ascii_hexdigit)
-        }) && n.starts_with("iox2_")
-        {
-            note(&n[..i]);
+            let prefix = &stem[..stem.len() - 40];
+            if !found.iter().any(|p| p.file_prefix == prefix) {
+                found.push(PrefixInUse {
+                    file_prefix: prefix.to_string(),
+                    services: Vec::new(),
+                });
+            }
         }
     }
     for p in &mut found {
@@ -551,52 +525,63 @@ pub fn prefixes_in_use(root: &str) -> Vec<PrefixInUse> {
         services.dedup();
         p.services = services;
     }
+    found.retain(|p| !p.services.is_empty());
     found
 }
 
-/// What the robot of `cfg` should look like, next to what is in use: for the message of a
-/// reader that waited in vain for `service`. Names every file prefix and service prefix
-/// found, and says which one holds `service` under the wrong file prefix.
+/// The iceoryx2 root every process uses unless told otherwise (`$TDYN_IOX_ROOT` unset).
+pub const DEFAULT_ROOT: &str = "/tmp/iceoryx2/";
+
+/// What is in use on this machine next to what the robot of `cfg` expects: for the message
+/// of a reader that waited in vain for `service`. Names the file and service prefixes under
+/// this root (and under the default root when this one is another), and says where
+/// `service` exists under a wrong file prefix or root.
 pub fn describe_prefixes_in_use(cfg: &BusConfig, service: &str) -> String {
-    let found = prefixes_in_use(&cfg.root);
     let own = cfg.file_prefix();
+    let mut roots = vec![cfg.root.clone()];
+    if cfg.root != DEFAULT_ROOT {
+        roots.push(DEFAULT_ROOT.to_string());
+    }
     let mut parts = Vec::new();
-    let mut misplaced = None;
-    let mut other_root = false;
-    for p in &found {
-        let prefixes: Vec<&str> = {
-            let mut v: Vec<&str> = p
+    let mut hints = Vec::new();
+    for root in &roots {
+        let other_root = *root != cfg.root;
+        for p in prefixes_in_use(root) {
+            let mut prefixes: Vec<&str> = p
                 .services
                 .iter()
                 .filter_map(|s| s.rsplit_once('/').map(|(pre, _)| pre))
                 .collect();
-            v.sort();
-            v.dedup();
-            v
-        };
-        if p.file_prefix != own && p.services.iter().any(|s| s == service) {
-            misplaced = Some(p.file_prefix.clone());
-        }
-        if p.file_prefix == own && p.services.is_empty() {
-            other_root = true;
-        }
-        parts.push(if p.services.is_empty() {
-            format!(
-                "file prefix {} (shared memory only: its processes use another iceoryx2 root than {})",
-                p.file_prefix, cfg.root
-            )
-        } else {
-            format!(
-                "file prefix {} with service prefix{} {}",
+            prefixes.sort();
+            prefixes.dedup();
+            let has_service = p.services.iter().any(|s| s == service);
+            if has_service && p.file_prefix != own {
+                hints.push(format!(
+                    "{service:?} exists under file prefix {}{}, but prefix {:?} must use the iceoryx2 file prefix {own} (global.prefix; '/' in a prefix becomes '+'): fix the bridge's iceoryx2 config",
+                    p.file_prefix,
+                    if other_root { format!(" in root {root}") } else { String::new() },
+                    cfg.prefix
+                ));
+            } else if has_service && other_root {
+                hints.push(format!(
+                    "{service:?} exists under root {root}, not under this controller's root {}: start both with the same $TDYN_IOX_ROOT",
+                    cfg.root
+                ));
+            }
+            let mine = p.file_prefix == own && !other_root;
+            parts.push(format!(
+                "file prefix {}{} with service prefix{} {}{}",
                 p.file_prefix,
+                if other_root { format!(" under root {root}") } else { String::new() },
                 if prefixes.len() == 1 { "" } else { "es" },
                 prefixes
                     .iter()
                     .map(|p| format!("{p:?}"))
                     .collect::<Vec<_>>()
-                    .join(", ")
-            )
-        });
+                    .join(", "),
+                if mine { " (this controller's own)" } else { "" }
+            ));
+        }
     }
     // Parallel tests can leave many robots on one machine: name a few, count the rest.
     const SHOWN: usize = 8;
@@ -606,24 +591,13 @@ pub fn describe_prefixes_in_use(cfg: &BusConfig, service: &str) -> String {
         parts.push(format!("and {more} more"));
     }
     let mut text = if parts.is_empty() {
-        format!(
-            "no iceoryx2 files of any robot under {} or in /dev/shm: nothing runs",
-            cfg.root
-        )
+        format!("no iceoryx2 services of any robot under {}", roots.join(" or "))
     } else {
         format!("in use on this machine: {}", parts.join("; "))
     };
-    if other_root {
-        text.push_str(&format!(
-            "; this robot's file prefix {own} has shared memory in /dev/shm but no services under {}: its plant uses another iceoryx2 root (set the same $TDYN_IOX_ROOT for both)",
-            cfg.root
-        ));
-    }
-    if let Some(fp) = misplaced {
-        text.push_str(&format!(
-            "; {service:?} exists under file prefix {fp}, but prefix {:?} must use the iceoryx2 file prefix {own} (global.prefix; '/' in a prefix becomes '+'): fix the bridge's iceoryx2 config",
-            cfg.prefix
-        ));
+    for h in hints {
+        text.push_str("; ");
+        text.push_str(&h);
     }
     text
 }

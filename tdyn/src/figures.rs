@@ -21,6 +21,9 @@ pub struct FiguresArgs {
     /// Default: the built-in paper scenario.
     #[arg(long)]
     scenario: Option<PathBuf>,
+    /// Also write the record as run.csv's columns to this file.
+    #[arg(long)]
+    csv: Option<PathBuf>,
 }
 
 /// Reads the record and prints the figures as JSON.
@@ -36,6 +39,10 @@ pub fn run(args: &FiguresArgs) -> Result<String> {
             args.record.display()
         ))
         .into());
+    }
+    if let Some(csv) = &args.csv {
+        report::write_csv(&record, &plant.sim.environment, csv)
+            .with_context(|| format!("--csv {}", csv.display()))?;
     }
     let figures = report::physics_figures(&record, &plant.sim.environment, &run::phases_of(&ctrl));
     Ok(serde_json::to_string_pretty(&serde_json::json!({
