@@ -495,7 +495,9 @@ pub fn prefixes_in_use(root: &str) -> Vec<PrefixInUse> {
         if let Some(stem) = n.strip_suffix(".service")
             && stem.len() > 40
             && stem.is_char_boundary(stem.len() - 40)
-            && stem[stem.len() - 40..].bytes().all(|b| b.is_ascii_hexdigit())
+            && stem[stem.len() - 40..]
+                .bytes()
+                .all(|b| b.is_ascii_hexdigit())
         {
             let prefix = &stem[..stem.len() - 40];
             if !found.iter().any(|p| p.file_prefix == prefix) {
@@ -572,7 +574,11 @@ pub fn describe_prefixes_in_use(cfg: &BusConfig, service: &str) -> String {
             parts.push(format!(
                 "file prefix {}{} with service prefix{} {}{}",
                 p.file_prefix,
-                if other_root { format!(" under root {root}") } else { String::new() },
+                if other_root {
+                    format!(" under root {root}")
+                } else {
+                    String::new()
+                },
                 if prefixes.len() == 1 { "" } else { "es" },
                 prefixes
                     .iter()
@@ -591,7 +597,10 @@ pub fn describe_prefixes_in_use(cfg: &BusConfig, service: &str) -> String {
         parts.push(format!("and {more} more"));
     }
     let mut text = if parts.is_empty() {
-        format!("no iceoryx2 services of any robot under {}", roots.join(" or "))
+        format!(
+            "no iceoryx2 services of any robot under {}",
+            roots.join(" or ")
+        )
     } else {
         format!("in use on this machine: {}", parts.join("; "))
     };

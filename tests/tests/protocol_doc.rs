@@ -35,7 +35,10 @@ fn cells(line: &str) -> Vec<String> {
 /// separator skipped).
 fn table_after(doc: &str, marker: &str) -> Vec<Vec<String>> {
     let mut lines = doc.lines().skip_while(|l| !l.starts_with(marker));
-    assert!(lines.next().is_some(), "PROTOCOL.md has no line starting with {marker:?}");
+    assert!(
+        lines.next().is_some(),
+        "PROTOCOL.md has no line starting with {marker:?}"
+    );
     lines
         .skip_while(|l| !l.starts_with('|'))
         .take_while(|l| l.starts_with('|'))
@@ -61,17 +64,22 @@ fn section(doc: &str, name: &str) -> Section {
     let rest = &heading[marker.len()..];
     let (type_name, rest) = rest.split_once('`').expect("type name in backticks");
     let number_after = |key: &str| -> usize {
-        rest.split(key).nth(1).and_then(|t| t.split_whitespace().next()).map_or_else(
-            || panic!("{heading:?}: no {key:?}"),
-            |n| n.trim_end_matches(',').parse().expect("a number"),
-        )
+        rest.split(key)
+            .nth(1)
+            .and_then(|t| t.split_whitespace().next())
+            .map_or_else(
+                || panic!("{heading:?}: no {key:?}"),
+                |n| n.trim_end_matches(',').parse().expect("a number"),
+            )
     };
     let fields = table_after(doc, heading)
         .into_iter()
         .map(|c| {
             (
-                c[0].parse().unwrap_or_else(|_| panic!("{name}: offset {:?}", c[0])),
-                c[1].parse().unwrap_or_else(|_| panic!("{name}: size {:?}", c[1])),
+                c[0].parse()
+                    .unwrap_or_else(|_| panic!("{name}: offset {:?}", c[0])),
+                c[1].parse()
+                    .unwrap_or_else(|_| panic!("{name}: size {:?}", c[1])),
                 c[2].clone(),
                 c[3].clone(),
             )
@@ -106,16 +114,25 @@ fn check_fields(name: &str, s: &Section, size: usize, code: Vec<(usize, usize, &
     // The macro's list is complete: fields back to back from 0 to the size, no padding.
     let mut end = 0;
     for (offset, len, field) in &code {
-        assert_eq!(*offset, end, "{name}.{field}: a gap before it (padding, or a field missing from this test)");
+        assert_eq!(
+            *offset, end,
+            "{name}.{field}: a gap before it (padding, or a field missing from this test)"
+        );
         end = offset + len;
     }
-    assert_eq!(end, size, "{name}: fields end at {end}, the struct has {size} bytes");
+    assert_eq!(
+        end, size,
+        "{name}: fields end at {end}, the struct has {size} bytes"
+    );
     let documented: Vec<(usize, usize, &str)> = s
         .fields
         .iter()
         .map(|(o, l, f, _)| (*o, *l, f.as_str()))
         .collect();
-    assert_eq!(documented, code, "{name}: PROTOCOL.md's table (offset, size, field) differs from the struct");
+    assert_eq!(
+        documented, code,
+        "{name}: PROTOCOL.md's table (offset, size, field) differs from the struct"
+    );
     // The type column agrees with the size: f64[8] is 64 bytes, and so on.
     for (o, l, f, ty) in &s.fields {
         let expected = match ty.as_str() {
@@ -138,66 +155,166 @@ fn check_fields(name: &str, s: &Section, size: usize, code: Vec<(usize, usize, &
 #[test]
 fn protocol_doc_states_every_payload_layout() {
     let doc = doc();
-    assert!(doc.starts_with(&format!("# The tdyn wire protocol, version {PROTOCOL_VERSION}")));
+    assert!(doc.starts_with(&format!(
+        "# The tdyn wire protocol, version {PROTOCOL_VERSION}"
+    )));
     assert!(doc.contains(&format!("`MAX_DOF` = {MAX_DOF}")));
     check_payload::<JointState>(
         &doc,
         "JointState",
-        layout!(JointState { seq, stamp_ns, version, dof, q_rad, qd_rad_s, tau_applied_nm, status, reserved, plant_id, controller_id }),
+        layout!(JointState {
+            seq,
+            stamp_ns,
+            version,
+            dof,
+            q_rad,
+            qd_rad_s,
+            tau_applied_nm,
+            status,
+            reserved,
+            plant_id,
+            controller_id
+        }),
     );
     check_payload::<ForceSensor>(
         &doc,
         "ForceSensor",
-        layout!(ForceSensor { seq, stamp_ns, version, components, force_n, moment_nm, status, reserved, plant_id }),
+        layout!(ForceSensor {
+            seq,
+            stamp_ns,
+            version,
+            components,
+            force_n,
+            moment_nm,
+            status,
+            reserved,
+            plant_id
+        }),
     );
     check_payload::<JointTorque>(
         &doc,
         "JointTorque",
-        layout!(JointTorque { seq, stamp_ns, answers_seq, answers_stamp_ns, version, dof, tau_nm, mode, flags, controller_id }),
+        layout!(JointTorque {
+            seq,
+            stamp_ns,
+            answers_seq,
+            answers_stamp_ns,
+            version,
+            dof,
+            tau_nm,
+            mode,
+            flags,
+            controller_id
+        }),
     );
     check_payload::<ControllerStatus>(
         &doc,
         "ControllerStatus",
         layout!(ControllerStatus {
-            seq, stamp_ns, version, mode, controller_id, pid, tick, task_time_ns, task_duration_ns,
-            cycles, deadline_misses, max_consecutive_misses, stale_cycles, skipped_states,
-            safe_cycles, safe_entries, safe_reason, flags, torque_interventions, bus_errors,
-            contact_losses, phase_offset_ns, wake_latency, compute, slack, sample_age
+            seq,
+            stamp_ns,
+            version,
+            mode,
+            controller_id,
+            pid,
+            tick,
+            task_time_ns,
+            task_duration_ns,
+            cycles,
+            deadline_misses,
+            max_consecutive_misses,
+            stale_cycles,
+            skipped_states,
+            safe_cycles,
+            safe_entries,
+            safe_reason,
+            flags,
+            torque_interventions,
+            bus_errors,
+            contact_losses,
+            phase_offset_ns,
+            wake_latency,
+            compute,
+            slack,
+            sample_age
         }),
     );
     check_payload::<PlantStatus>(
         &doc,
         "PlantStatus",
         layout!(PlantStatus {
-            seq, stamp_ns, version, flags, plant_id, controller_id, pid, reserved, cycles,
-            missed_torques, max_consecutive_missed, safe_cycles, rejected_torques,
-            foreign_torques, saturated_torques, rate_limited_torques, bus_errors,
-            deadline_misses, end_to_end, wake_latency
+            seq,
+            stamp_ns,
+            version,
+            flags,
+            plant_id,
+            controller_id,
+            pid,
+            reserved,
+            cycles,
+            missed_torques,
+            max_consecutive_missed,
+            safe_cycles,
+            rejected_torques,
+            foreign_torques,
+            saturated_torques,
+            rate_limited_torques,
+            bus_errors,
+            deadline_misses,
+            end_to_end,
+            wake_latency
         }),
     );
     check_payload::<ControllerTrace>(
         &doc,
         "ControllerTrace",
         layout!(ControllerTrace {
-            seq, stamp_ns, state_seq, state_stamp_ns, task_time_ns, version, mode, axes, flags,
-            x, x_d, f, f_d, h_out, tool_position_m, rot_err_rad
+            seq,
+            stamp_ns,
+            state_seq,
+            state_stamp_ns,
+            task_time_ns,
+            version,
+            mode,
+            axes,
+            flags,
+            x,
+            x_d,
+            f,
+            f_d,
+            h_out,
+            tool_position_m,
+            rot_err_rad
         }),
     );
     let figures = section(&doc, "Figures");
     assert_eq!(figures.type_name, "tdyn.v2.Figures");
-    assert_eq!((figures.size, figures.align), (size_of::<Figures>(), align_of::<Figures>()));
+    assert_eq!(
+        (figures.size, figures.align),
+        (size_of::<Figures>(), align_of::<Figures>())
+    );
     check_fields(
         "Figures",
         &figures,
         size_of::<Figures>(),
-        layout!(Figures { count, min_ns, p50_ns, p99_ns, p999_ns, max_ns }),
+        layout!(Figures {
+            count,
+            min_ns,
+            p50_ns,
+            p99_ns,
+            p999_ns,
+            max_ns
+        }),
     );
 }
 
 /// Topic name -> (payload type, event, tdyn's reader buffer, max buffer) of the code.
 fn topics() -> BTreeMap<&'static str, (&'static str, bool, usize, usize)> {
     fn t<T: Topic>() -> (&'static str, (&'static str, bool, usize, usize)) {
-        (T::NAME, (expected_type::<T>().0, T::NOTIFY, T::BUFFER, T::MAX_BUFFER))
+        (
+            T::NAME,
+            (expected_type::<T>().0, T::NOTIFY, T::BUFFER, T::MAX_BUFFER),
+        )
     }
     BTreeMap::from([
         t::<JointState>(),
@@ -217,14 +334,27 @@ fn protocol_doc_states_the_services_tdyn_creates() {
     let documented: BTreeMap<&str, (&str, bool, usize, usize)> = rows
         .iter()
         .map(|c| {
-            assert_eq!(c[1], format!("<prefix>/{}", c[0]), "service name of {}", c[0]);
+            assert_eq!(
+                c[1],
+                format!("<prefix>/{}", c[0]),
+                "service name of {}",
+                c[0]
+            );
             (
                 c[0].as_str(),
-                (c[2].as_str(), c[5] == "yes", c[6].parse().unwrap(), c[7].parse().unwrap()),
+                (
+                    c[2].as_str(),
+                    c[5] == "yes",
+                    c[6].parse().unwrap(),
+                    c[7].parse().unwrap(),
+                ),
             )
         })
         .collect();
-    assert_eq!(documented, code, "PROTOCOL.md's topics table differs from protocol/src/names.rs");
+    assert_eq!(
+        documented, code,
+        "PROTOCOL.md's topics table differs from protocol/src/names.rs"
+    );
 
     // The settings as iceoryx2 stores them for services that tdyn created.
     let sb = Sandbox::new("protocol_doc");
@@ -248,7 +378,10 @@ fn protocol_doc_states_the_services_tdyn_creates() {
         assert_eq!(f.payload_type, *type_name, "{service}");
         assert_eq!(f.subscriber_max_buffer_size, *max_buffer, "{service}");
         let live = BTreeMap::from([
-            ("enable_safe_overflow".to_string(), f.safe_overflow.to_string()),
+            (
+                "enable_safe_overflow".to_string(),
+                f.safe_overflow.to_string(),
+            ),
             ("history_size".to_string(), f.history_size.to_string()),
             ("max_publishers".to_string(), f.max_publishers.to_string()),
             ("max_subscribers".to_string(), f.max_subscribers.to_string()),
@@ -274,24 +407,47 @@ fn protocol_doc_states_the_services_tdyn_creates() {
             "{service}: PROTOCOL.md's publish-subscribe settings differ from the service"
         );
         let event = event_facts(&cfg, &service);
-        assert_eq!(event.is_some(), *notify, "{service}: an event service exactly when the topic notifies");
+        assert_eq!(
+            event.is_some(),
+            *notify,
+            "{service}: an event service exactly when the topic notifies"
+        );
         if let Some(e) = event {
             let opt = |v: Option<usize>| v.map_or("none".to_string(), |v| v.to_string());
             let live = BTreeMap::from([
                 ("max_notifiers".to_string(), e.max_notifiers.to_string()),
                 ("max_listeners".to_string(), e.max_listeners.to_string()),
                 ("max_nodes".to_string(), e.max_nodes.to_string()),
-                ("event_id_max_value".to_string(), e.event_id_max_value.to_string()),
-                ("deadline".to_string(), e.deadline_ns.map_or("none".to_string(), |d| format!("{d} ns"))),
-                ("notifier_created_event".to_string(), opt(e.notifier_created_event)),
-                ("notifier_dropped_event".to_string(), opt(e.notifier_dropped_event)),
-                ("notifier_dead_event".to_string(), opt(e.notifier_dead_event)),
+                (
+                    "event_id_max_value".to_string(),
+                    e.event_id_max_value.to_string(),
+                ),
+                (
+                    "deadline".to_string(),
+                    e.deadline_ns
+                        .map_or("none".to_string(), |d| format!("{d} ns")),
+                ),
+                (
+                    "notifier_created_event".to_string(),
+                    opt(e.notifier_created_event),
+                ),
+                (
+                    "notifier_dropped_event".to_string(),
+                    opt(e.notifier_dropped_event),
+                ),
+                (
+                    "notifier_dead_event".to_string(),
+                    opt(e.notifier_dead_event),
+                ),
             ]);
             let documented: BTreeMap<String, String> = table_after(&doc, "Event settings")
                 .into_iter()
                 .map(|c| (c[0].clone(), c[1].clone()))
                 .collect();
-            assert_eq!(documented, live, "{service}: PROTOCOL.md's event settings differ from the service");
+            assert_eq!(
+                documented, live,
+                "{service}: PROTOCOL.md's event settings differ from the service"
+            );
         }
     }
     // The file prefix rule, with the example the document gives.
@@ -332,7 +488,10 @@ fn protocol_doc_states_every_flag_mode_and_reason() {
     );
     assert_eq!(
         bits(&doc, "Sensor flags"),
-        code_bits(&[("VALID", sensor_flags::VALID), ("SATURATED", sensor_flags::SATURATED)])
+        code_bits(&[
+            ("VALID", sensor_flags::VALID),
+            ("SATURATED", sensor_flags::SATURATED)
+        ])
     );
     use command_flags as c;
     assert_eq!(
@@ -356,8 +515,12 @@ fn protocol_doc_states_every_flag_mode_and_reason() {
     let reasons = bits(&doc, "Safe-mode reasons");
     assert_eq!(reasons.len(), 10);
     for (v, name) in reasons {
-        let r = SafeReason::from_code(v).unwrap_or_else(|| panic!("reason {v} is not a SafeReason"));
+        let r =
+            SafeReason::from_code(v).unwrap_or_else(|| panic!("reason {v} is not a SafeReason"));
         assert_eq!(format!("{r:?}"), name, "reason {v}");
     }
-    assert!(SafeReason::from_code(11).is_none(), "a reason PROTOCOL.md does not list");
+    assert!(
+        SafeReason::from_code(11).is_none(),
+        "a reason PROTOCOL.md does not list"
+    );
 }
