@@ -94,7 +94,8 @@
 // Plant flag: a simulator, not real drives.
 #define TDYN_PLANT_SIMULATED (1 << 0)
 
-// `tdyn_reading.sensor_faults`: the force reading is not valid.
+// `tdyn_reading.sensor_faults`: the force reading is not valid (clears the wire's VALID
+// flag; today's controller judges the values, not the flag: see protocol/PROTOCOL.md).
 #define TDYN_SENSOR_FAULT_INVALID 1
 
 // `tdyn_reading.sensor_faults`: the force sensor saturated.
@@ -129,8 +130,10 @@ typedef struct {
   // Joints, 1 to `TDYN_MAX_DOF`, base to tool.
   uint32_t dof;
   // Service prefix of the robot, NUL-terminated ASCII; NULL: `$TDYN_PREFIX`, else "tdyn".
-  // The iceoryx2 root is `$TDYN_IOX_ROOT`, else `/tmp/iceoryx2/`.
   const char *prefix;
+  // iceoryx2 root folder, NUL-terminated; NULL: `$TDYN_IOX_ROOT`, else `/tmp/iceoryx2/`.
+  // Every process of the robot must use the same.
+  const char *root;
   // `TDYN_CLOCK_REALTIME` (default) or `TDYN_CLOCK_LOCKSTEP`.
   uint32_t clock;
   // Force-sensor components published: 3 (force; zeros without a sensor; default) or 6

@@ -28,6 +28,7 @@ use std::panic::{AssertUnwindSafe, catch_unwind};
 
 use endpoint::{Clocking, Endpoint, EndpointConfig, EndpointError, Reading, Waited};
 use tdyn_plant_sim::bridge::keeper::Apply;
+use tdyn_protocol::names::{DEFAULT_PREFIX, PREFIX_ENV};
 use tdyn_protocol::{BusConfig, ControllerMode, MAX_DOF, PROTOCOL_VERSION, plant_flags};
 
 /// Version of this C ABI (the structs and functions of this header). `tdyn_bridge_open`
@@ -146,8 +147,10 @@ pub struct TdynBridgeConfig {
     /// Joints, 1 to `TDYN_MAX_DOF`, base to tool.
     pub dof: u32,
     /// Service prefix of the robot, NUL-terminated ASCII; NULL: `$TDYN_PREFIX`, else "tdyn".
-    /// The iceoryx2 root is `$TDYN_IOX_ROOT`, else `/tmp/iceoryx2/`.
     pub prefix: *const c_char,
+    /// iceoryx2 root folder, NUL-terminated; NULL: `$TDYN_IOX_ROOT`, else `/tmp/iceoryx2/`.
+    /// Every process of the robot must use the same.
+    pub root: *const c_char,
     /// `TDYN_CLOCK_REALTIME` (default) or `TDYN_CLOCK_LOCKSTEP`.
     pub clock: u32,
     /// Force-sensor components published: 3 (force; zeros without a sensor; default) or 6
@@ -381,6 +384,7 @@ pub unsafe extern "C" fn tdyn_bridge_config_init(cfg: *mut TdynBridgeConfig, dof
             abi_version: TDYN_BRIDGE_ABI_VERSION,
             dof,
             prefix: core::ptr::null(),
+            root: core::ptr::null(),
             clock: TDYN_CLOCK_REALTIME,
             force_components: 3,
             period_ns: 1_000_000,
@@ -409,6 +413,24 @@ fn init_logging() {
             .with_writer(std::io::stderr)
             .try_init();
     });
+}
+
+/// A NUL-terminated string field of the config, `None` when NULL.
+///
+/// # Safety
+/// `p` is NULL or NUL-terminated.
+unsafe fn text<'a>(p: *const c_char, field: &str) -> Result<Option<&'a str>, i32> {
+    if p.is_null() {
+        return Ok(None);
+    }
+    // SAFETY: the caller's contract.
+    match unsafe { CStr::from_ptr(p) }.to_str() {
+        Ok(t) => Ok(Some(t)),
+        Err(_) => Err(fail(
+            TDYN_ERR_ARGUMENT,
+            format_args!("tdyn_bridge_config.{field} is not ASCII text"),
+        )),
+    }
 }
 
 /// Opens a bridge endpoint: claims the plant role of the robot (a second plant or bridge on
@@ -450,28 +472,27 @@ pub unsafe extern "C" fn tdyn_bridge_open(
                 ),
             );
         }
-        let prefix = if c.prefix.is_null() {
-            None
-        } else {
-            // SAFETY: the caller's contract: NUL-terminated.
-            match unsafe { CStr::from_ptr(c.prefix) }.to_str() {
-                Ok(p) => Some(p),
-                Err(_) => {
-                    return fail(
-                        TDYN_ERR_ARGUMENT,
-                        format_args!(
-                            "tdyn_bridge_config.prefix is not ASCII: use letters, digits, '_', '-', '.', '/'"
-                        ),
-                    );
-                }
-            }
+        // SAFETY (both): the caller's contract: NULL or NUL-terminated.
+        let (prefix, root) = match unsafe { (text(c.prefix, "prefix"), text(c.root, "root")) } {
+            (Ok(p), Ok(r)) => (p, r),
+            (Err(code), _) | (_, Err(code)) => return code,
         };
-        let bus = match BusConfig::from_flag_or_env(prefix) {
+        let bus = match root {
+            Some(r) => {
+                let p = prefix.map_or_else(
+                    || std::env::var(PREFIX_ENV).unwrap_or_else(|_| DEFAULT_PREFIX.to_string()),
+                    str::to_string,
+                );
+                BusConfig::with_root(&p, r)
+            }
+            None => BusConfig::from_flag_or_env(prefix),
+        };
+        let bus = match bus {
             Ok(b) => b,
             Err(e) => {
                 return fail(
                     TDYN_ERR_ARGUMENT,
-                    format_args!("tdyn_bridge_config.prefix: {e}"),
+                    format_args!("tdyn_bridge_config.prefix or .root: {e}"),
                 );
             }
         };

@@ -67,6 +67,7 @@ class Config(ctypes.Structure):
         ("abi_version", ctypes.c_uint32),
         ("dof", ctypes.c_uint32),
         ("prefix", ctypes.c_char_p),
+        ("root", ctypes.c_char_p),
         ("clock", ctypes.c_uint32),
         ("force_components", ctypes.c_uint32),
         ("period_ns", ctypes.c_uint64),
@@ -263,6 +264,7 @@ class Bridge:
         tau_rate_max_nm_per_s,
         safe_damping_nms_per_rad=None,
         prefix=None,
+        root=None,
         lockstep=False,
         period_s=0.001,
         force_components=3,
@@ -280,6 +282,8 @@ class Bridge:
         self._lib.tdyn_bridge_config_init(ctypes.byref(cfg), dof)
         self._prefix = prefix.encode("ascii") if prefix is not None else None
         cfg.prefix = self._prefix
+        self._root = root.encode("ascii") if root is not None else None
+        cfg.root = self._root
         cfg.clock = CLOCK_LOCKSTEP if lockstep else CLOCK_REALTIME
         cfg.force_components = force_components
         cfg.period_ns = int(round(period_s * 1e9))
