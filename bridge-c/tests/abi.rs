@@ -20,8 +20,12 @@ const ROOT: &str = "/tmp/tdyn-t/";
 /// A fresh prefix per test (parallel tests share nothing).
 fn prefix(test: &str) -> CString {
     static N: AtomicUsize = AtomicUsize::new(0);
-    CString::new(format!("abi{}-{}-{test}", std::process::id(), N.fetch_add(1, Ordering::Relaxed)))
-        .unwrap()
+    CString::new(format!(
+        "abi{}-{}-{test}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    ))
+    .unwrap()
 }
 
 fn root() -> CString {
@@ -50,7 +54,9 @@ fn config(prefix: &CString, root: &CString, clock: u32) -> TdynBridgeConfig {
 
 fn last_error() -> String {
     // SAFETY: the library returns a NUL-terminated buffer of this thread.
-    unsafe { CStr::from_ptr(tdyn_last_error()) }.to_string_lossy().into_owned()
+    unsafe { CStr::from_ptr(tdyn_last_error()) }
+        .to_string_lossy()
+        .into_owned()
 }
 
 fn open(c: &TdynBridgeConfig) -> Result<*mut TdynBridge, (i32, String)> {
@@ -84,8 +90,16 @@ fn refused(c: &TdynBridgeConfig, code: i32, needle: &str) {
 fn open_refuses_bad_settings_naming_the_field() {
     let (p, r) = (prefix("bad"), root());
     let good = config(&p, &r, TDYN_CLOCK_LOCKSTEP);
-    refused(&TdynBridgeConfig { dof: 0, ..good }, TDYN_ERR_ARGUMENT, "tdyn_bridge_config.dof: 0 joints");
-    refused(&TdynBridgeConfig { dof: 9, ..good }, TDYN_ERR_ARGUMENT, "give 1 to 8");
+    refused(
+        &TdynBridgeConfig { dof: 0, ..good },
+        TDYN_ERR_ARGUMENT,
+        "tdyn_bridge_config.dof: 0 joints",
+    );
+    refused(
+        &TdynBridgeConfig { dof: 9, ..good },
+        TDYN_ERR_ARGUMENT,
+        "give 1 to 8",
+    );
     let mut c = good;
     c.tau_max_nm[1] = 0.0;
     refused(&c, TDYN_ERR_ARGUMENT, "tau_max_nm[1]: 0");
@@ -95,19 +109,64 @@ fn open_refuses_bad_settings_naming_the_field() {
     let mut c = good;
     c.safe_damping_nms_per_rad[1] = -1.0;
     refused(&c, TDYN_ERR_ARGUMENT, "safe_damping_nms_per_rad[1]");
-    refused(&TdynBridgeConfig { clock: 7, ..good }, TDYN_ERR_ARGUMENT, "clock: 7");
-    refused(&TdynBridgeConfig { force_components: 4, ..good }, TDYN_ERR_ARGUMENT, "force_components: 4");
-    refused(&TdynBridgeConfig { period_ns: 0, ..good }, TDYN_ERR_ARGUMENT, "period_ns");
-    refused(&TdynBridgeConfig { republish_ns: 0, ..good }, TDYN_ERR_ARGUMENT, "republish_ns");
-    refused(&TdynBridgeConfig { abi_version: 99, ..good }, TDYN_ERR_ABI, "abi_version is 99");
+    refused(
+        &TdynBridgeConfig { clock: 7, ..good },
+        TDYN_ERR_ARGUMENT,
+        "clock: 7",
+    );
+    refused(
+        &TdynBridgeConfig {
+            force_components: 4,
+            ..good
+        },
+        TDYN_ERR_ARGUMENT,
+        "force_components: 4",
+    );
+    refused(
+        &TdynBridgeConfig {
+            period_ns: 0,
+            ..good
+        },
+        TDYN_ERR_ARGUMENT,
+        "period_ns",
+    );
+    refused(
+        &TdynBridgeConfig {
+            republish_ns: 0,
+            ..good
+        },
+        TDYN_ERR_ARGUMENT,
+        "republish_ns",
+    );
+    refused(
+        &TdynBridgeConfig {
+            abi_version: 99,
+            ..good
+        },
+        TDYN_ERR_ABI,
+        "abi_version is 99",
+    );
     let spaced = CString::new("has space").unwrap();
-    refused(&TdynBridgeConfig { prefix: spaced.as_ptr(), ..good }, TDYN_ERR_ARGUMENT, "\"has space\"");
+    refused(
+        &TdynBridgeConfig {
+            prefix: spaced.as_ptr(),
+            ..good
+        },
+        TDYN_ERR_ARGUMENT,
+        "\"has space\"",
+    );
     let mut b = core::ptr::null_mut();
     // SAFETY: a NULL config is refused, not read.
-    assert_eq!(unsafe { tdyn_bridge_open(core::ptr::null(), &mut b) }, TDYN_ERR_ARGUMENT);
+    assert_eq!(
+        unsafe { tdyn_bridge_open(core::ptr::null(), &mut b) },
+        TDYN_ERR_ARGUMENT
+    );
     assert!(last_error().contains("cfg is NULL"));
     // SAFETY: as above.
-    assert_eq!(unsafe { tdyn_bridge_open(&good, core::ptr::null_mut()) }, TDYN_ERR_ARGUMENT);
+    assert_eq!(
+        unsafe { tdyn_bridge_open(&good, core::ptr::null_mut()) },
+        TDYN_ERR_ARGUMENT
+    );
     // The good one opens.
     let b = open(&good).unwrap();
     // SAFETY: our handle.
@@ -119,7 +178,15 @@ fn a_second_bridge_on_a_prefix_is_refused_naming_the_first() {
     let (p, r) = (prefix("second"), root());
     let c = config(&p, &r, TDYN_CLOCK_REALTIME);
     let first = open(&c).unwrap();
-    refused(&c, TDYN_ERR_CLAIMED, &format!("another plant is running on prefix {:?}: pid {}", p.to_str().unwrap(), std::process::id()));
+    refused(
+        &c,
+        TDYN_ERR_CLAIMED,
+        &format!(
+            "another plant is running on prefix {:?}: pid {}",
+            p.to_str().unwrap(),
+            std::process::id()
+        ),
+    );
     // SAFETY: our handle.
     unsafe { tdyn_bridge_close(first) };
     // Closed: the prefix is free again.
@@ -149,13 +216,37 @@ fn calls_out_of_order_or_from_another_thread_are_refused() {
     // SAFETY: our handle and valid pointers throughout.
     unsafe {
         assert_eq!(tdyn_bridge_take_torque(b, &mut cmd), TDYN_ERR_ORDER);
-        assert!(last_error().contains("before tdyn_bridge_publish"), "{}", last_error());
-        assert_eq!(tdyn_bridge_publish(b, &reading([0.1, 0.2]), core::ptr::null_mut()), TDYN_OK);
-        assert_eq!(tdyn_bridge_publish(b, &reading([0.1, 0.2]), core::ptr::null_mut()), TDYN_ERR_ORDER);
-        assert!(last_error().contains("twice without taking a decision"), "{}", last_error());
-        assert_eq!(tdyn_bridge_publish(core::ptr::null_mut(), &reading([0.0; 2]), core::ptr::null_mut()), TDYN_ERR_ARGUMENT);
+        assert!(
+            last_error().contains("before tdyn_bridge_publish"),
+            "{}",
+            last_error()
+        );
+        assert_eq!(
+            tdyn_bridge_publish(b, &reading([0.1, 0.2]), core::ptr::null_mut()),
+            TDYN_OK
+        );
+        assert_eq!(
+            tdyn_bridge_publish(b, &reading([0.1, 0.2]), core::ptr::null_mut()),
+            TDYN_ERR_ORDER
+        );
+        assert!(
+            last_error().contains("twice without taking a decision"),
+            "{}",
+            last_error()
+        );
+        assert_eq!(
+            tdyn_bridge_publish(
+                core::ptr::null_mut(),
+                &reading([0.0; 2]),
+                core::ptr::null_mut()
+            ),
+            TDYN_ERR_ARGUMENT
+        );
         assert!(last_error().contains("handle is NULL"));
-        assert_eq!(tdyn_bridge_publish(b, core::ptr::null(), core::ptr::null_mut()), TDYN_ERR_ARGUMENT);
+        assert_eq!(
+            tdyn_bridge_publish(b, core::ptr::null(), core::ptr::null_mut()),
+            TDYN_ERR_ARGUMENT
+        );
     }
     let handle = b as usize;
     let (rc, msg) = std::thread::spawn(move || {
@@ -203,7 +294,15 @@ impl FakeController {
         panic!("no joint_state from the bridge");
     }
 
-    fn send(&self, id: u64, seq: u64, answers: u64, tau: [f64; 2], mode: ControllerMode, flags: u32) {
+    fn send(
+        &self,
+        id: u64,
+        seq: u64,
+        answers: u64,
+        tau: [f64; 2],
+        mode: ControllerMode,
+        flags: u32,
+    ) {
         let mut t = JointTorque {
             seq,
             answers_seq: answers,
@@ -251,7 +350,12 @@ fn counts(b: *mut TdynBridge) -> TdynBridgeCounts {
 fn publish(b: *mut TdynBridge, q: [f64; 2]) -> u64 {
     let mut seq = u64::MAX;
     // SAFETY: our handle, valid pointers.
-    assert_eq!(unsafe { tdyn_bridge_publish(b, &reading(q), &mut seq) }, TDYN_OK, "{}", last_error());
+    assert_eq!(
+        unsafe { tdyn_bridge_publish(b, &reading(q), &mut seq) },
+        TDYN_OK,
+        "{}",
+        last_error()
+    );
     seq
 }
 
@@ -272,7 +376,10 @@ fn lockstep_endpoint_brakes_binds_limits_refuses_others_and_takes_the_final_comm
     assert_eq!(s.q_rad[..2], [0.1, 0.2]);
     let mut cmd = zero_command();
     // SAFETY: our handle.
-    assert_eq!(unsafe { tdyn_bridge_wait_torque(b, 2_000_000, &mut cmd) }, TDYN_TIMEOUT);
+    assert_eq!(
+        unsafe { tdyn_bridge_wait_torque(b, 2_000_000, &mut cmd) },
+        TDYN_TIMEOUT
+    );
     assert_eq!(info(b).mode, TDYN_MODE_NONE);
 
     // A answers state 0 asking for far more than the plant allows: its torque limit is
@@ -281,10 +388,16 @@ fn lockstep_endpoint_brakes_binds_limits_refuses_others_and_takes_the_final_comm
     let cmd = decide(b);
     assert_eq!(cmd.apply, TDYN_APPLY_TORQUE);
     assert_eq!(cmd.tau_nm[..2], [100.0, -20.0]);
-    assert_eq!((cmd.fresh, cmd.answered, cmd.controller_id, cmd.answers_seq), (1, 1, A, 0));
+    assert_eq!(
+        (cmd.fresh, cmd.answered, cmd.controller_id, cmd.answers_seq),
+        (1, 1, A, 0)
+    );
     assert_eq!(cmd.plant_flags & TDYN_PLANT_BRAKED, 0);
     let i = info(b);
-    assert_eq!((i.controller_id, i.present, i.mode, i.released), (A, 1, TDYN_MODE_RUN, 0));
+    assert_eq!(
+        (i.controller_id, i.present, i.mode, i.released),
+        (A, 1, TDYN_MODE_RUN, 0)
+    );
 
     // State 1 reports A as the bound controller and the torque applied; its stamp is the
     // simulated time.
@@ -295,16 +408,30 @@ fn lockstep_endpoint_brakes_binds_limits_refuses_others_and_takes_the_final_comm
     // B's answer to state 1 is refused and counted; it decides nothing.
     ctrl.send(B, 0, 1, [-90.0, 90.0], ControllerMode::Run, 0);
     // SAFETY: our handle.
-    assert_eq!(unsafe { tdyn_bridge_wait_torque(b, 20_000_000, &mut cmd.clone()) }, TDYN_TIMEOUT);
+    assert_eq!(
+        unsafe { tdyn_bridge_wait_torque(b, 20_000_000, &mut cmd.clone()) },
+        TDYN_TIMEOUT
+    );
     assert_eq!(counts(b).foreign_torques, 1);
 
     // A's final command answers state 0 (the one its last run torque answered): it is the
     // answer all the same, and releases the arm to the safe torque -D qd.
-    ctrl.send(A, 1, 0, [30.0, 30.0], ControllerMode::Stopped, command_flags::FINAL);
+    ctrl.send(
+        A,
+        1,
+        0,
+        [30.0, 30.0],
+        ControllerMode::Stopped,
+        command_flags::FINAL,
+    );
     let cmd = decide(b);
     assert_eq!(cmd.controller_mode, TDYN_MODE_STOPPED);
     assert_ne!(cmd.plant_flags & TDYN_PLANT_SAFE_TORQUE, 0);
-    assert_eq!(cmd.tau_nm[..2], [-10.0, 10.0], "-D qd with D = 10, qd = (1, -1)");
+    assert_eq!(
+        cmd.tau_nm[..2],
+        [-10.0, 10.0],
+        "-D qd with D = 10, qd = (1, -1)"
+    );
     let i = info(b);
     assert_eq!((i.present, i.released, i.mode), (0, 1, TDYN_MODE_STOPPED));
     assert_ne!(i.flags & command_flags::FINAL, 0);
@@ -320,7 +447,10 @@ fn lockstep_endpoint_brakes_binds_limits_refuses_others_and_takes_the_final_comm
     // SAFETY: our handle.
     unsafe {
         tdyn_bridge_interrupt(b);
-        assert_eq!(tdyn_bridge_wait_torque(b, 1_000_000_000, &mut cmd.clone()), TDYN_INTERRUPTED);
+        assert_eq!(
+            tdyn_bridge_wait_torque(b, 1_000_000_000, &mut cmd.clone()),
+            TDYN_INTERRUPTED
+        );
         tdyn_bridge_close(b);
     }
 }
@@ -344,8 +474,14 @@ fn realtime_endpoint_holds_the_last_torque_then_applies_the_safe_torque() {
     assert!(s.stamp_ns > 0, "real time: CLOCK_MONOTONIC");
     ctrl.send(0xC, 0, s.seq, [40.0, -40.0], ControllerMode::Run, 0);
     // SAFETY: our handle.
-    assert_eq!(unsafe { tdyn_bridge_wait_torque(b, 500_000_000, &mut cmd) }, TDYN_OK);
-    assert_eq!((cmd.apply, cmd.fresh, cmd.answered), (TDYN_APPLY_TORQUE, 1, 1));
+    assert_eq!(
+        unsafe { tdyn_bridge_wait_torque(b, 500_000_000, &mut cmd) },
+        TDYN_OK
+    );
+    assert_eq!(
+        (cmd.apply, cmd.fresh, cmd.answered),
+        (TDYN_APPLY_TORQUE, 1, 1)
+    );
     assert_eq!(cmd.tau_nm[..2], [40.0, -40.0]);
     // hold_cycles = 3: held three periods, then the safe torque.
     for k in 1..=5 {
@@ -364,7 +500,10 @@ fn realtime_endpoint_holds_the_last_torque_then_applies_the_safe_torque() {
     let i = info(b);
     assert_eq!((i.controller_id, i.present, i.missed_cycles), (0xC, 0, 5));
     let c = counts(b);
-    assert_eq!((c.cycles, c.braked_cycles, c.missed_torques, c.safe_entries), (7, 1, 5, 1));
+    assert_eq!(
+        (c.cycles, c.braked_cycles, c.missed_torques, c.safe_entries),
+        (7, 1, 5, 1)
+    );
     // SAFETY: our handle.
     unsafe { tdyn_bridge_close(b) };
 }
@@ -372,10 +511,19 @@ fn realtime_endpoint_holds_the_last_torque_then_applies_the_safe_torque() {
 #[test]
 fn struct_sizes_are_what_the_header_declares() {
     // The numbers a binding that declares the structs itself (Python's ctypes) checks.
-    assert_eq!(tdyn_bridge_sizeof(TDYN_STRUCT_CONFIG), 24 + 4 * 8 + 3 * 64 + 8 + 8);
-    assert_eq!(tdyn_bridge_sizeof(TDYN_STRUCT_READING), 64 + 64 + 24 + 24 + 4 + 4);
+    assert_eq!(
+        tdyn_bridge_sizeof(TDYN_STRUCT_CONFIG),
+        24 + 4 * 8 + 3 * 64 + 8 + 8
+    );
+    assert_eq!(
+        tdyn_bridge_sizeof(TDYN_STRUCT_READING),
+        64 + 64 + 24 + 24 + 4 + 4
+    );
     assert_eq!(tdyn_bridge_sizeof(TDYN_STRUCT_COMMAND), 64 + 6 * 4 + 3 * 8);
-    assert_eq!(tdyn_bridge_sizeof(TDYN_STRUCT_CONTROLLER_INFO), 8 + 4 * 4 + 2 * 8);
+    assert_eq!(
+        tdyn_bridge_sizeof(TDYN_STRUCT_CONTROLLER_INFO),
+        8 + 4 * 4 + 2 * 8
+    );
     assert_eq!(tdyn_bridge_sizeof(TDYN_STRUCT_COUNTS), 11 * 8 + 48);
     assert_eq!(tdyn_bridge_sizeof(0), 0);
     assert_eq!(tdyn_bridge_abi_version(), TDYN_BRIDGE_ABI_VERSION);

@@ -99,7 +99,8 @@ fn endpoint_publish_and_wait_never_allocate() {
         reading.q_rad[0] = k as f64 * 1e-4;
         let watch = k >= WARM_UP;
         // SAFETY: our handle and valid pointers.
-        let (rc, n) = watched(|| unsafe { tdyn_bridge_publish(b, &reading, core::ptr::null_mut()) });
+        let (rc, n) =
+            watched(|| unsafe { tdyn_bridge_publish(b, &reading, core::ptr::null_mut()) });
         assert_eq!(rc, TDYN_OK);
         // The controller's part, not watched: read state k, answer it.
         let s = loop {

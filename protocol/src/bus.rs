@@ -477,9 +477,9 @@ pub struct PrefixInUse {
     pub services: Vec<String>,
 }
 
-/// The iceoryx2 file prefixes with services under `root` (read from `<root>services/`,
-/// whose files are `<file prefix><40 hex digits of the service hash>.service`), and their
-/// services' names. For the message of a controller that finds no plant; reads directories,
+/// The iceoryx2 file prefixes with services of live processes under `root` (read from
+/// `<root>services/`, whose files are `<file prefix><40 hex digits of the service
+/// hash>.service`), and their services' names. For the message of a controller that finds no plant; reads directories,
 /// not for the loop.
 pub fn prefixes_in_use(root: &str) -> Vec<PrefixInUse> {
     let mut names: Vec<String> = std::fs::read_dir(format!("{root}services"))
@@ -520,7 +520,14 @@ pub fn prefixes_in_use(root: &str) -> Vec<PrefixInUse> {
         iox.global.set_root_path(&r);
         let mut services = Vec::new();
         let _ = ipc::Service::list(&iox, |d| {
-            services.push(d.static_details.name().to_string());
+            // Only services a live process uses: a killed one leaves its files behind.
+            let alive = d
+                .dynamic_details
+                .as_ref()
+                .is_some_and(|dd| dd.nodes.iter().any(|n| matches!(n, NodeState::Alive(_))));
+            if alive {
+                services.push(d.static_details.name().to_string());
+            }
             CallbackProgression::Continue
         });
         services.sort();
@@ -571,24 +578,37 @@ pub fn describe_prefixes_in_use(cfg: &BusConfig, service: &str) -> String {
                 ));
             }
             let mine = p.file_prefix == own && !other_root;
-            parts.push(format!(
-                "file prefix {}{} with service prefix{} {}{}",
-                p.file_prefix,
-                if other_root {
-                    format!(" under root {root}")
-                } else {
-                    String::new()
-                },
-                if prefixes.len() == 1 { "" } else { "es" },
-                prefixes
-                    .iter()
-                    .map(|p| format!("{p:?}"))
-                    .collect::<Vec<_>>()
-                    .join(", "),
-                if mine { " (this controller's own)" } else { "" }
+            // What concerns this robot first: its own prefix and any that holds the service.
+            let rank = if has_service {
+                0
+            } else if mine {
+                1
+            } else {
+                2
+            };
+            parts.push((
+                rank,
+                format!(
+                    "file prefix {}{} with service prefix{} {}{}",
+                    p.file_prefix,
+                    if other_root {
+                        format!(" under root {root}")
+                    } else {
+                        String::new()
+                    },
+                    if prefixes.len() == 1 { "" } else { "es" },
+                    prefixes
+                        .iter()
+                        .map(|p| format!("{p:?}"))
+                        .collect::<Vec<_>>()
+                        .join(", "),
+                    if mine { " (this controller's own)" } else { "" }
+                ),
             ));
         }
     }
+    parts.sort_by_key(|(rank, _)| *rank);
+    let mut parts: Vec<String> = parts.into_iter().map(|(_, p)| p).collect();
     // Parallel tests can leave many robots on one machine: name a few, count the rest.
     const SHOWN: usize = 8;
     let more = parts.len().saturating_sub(SHOWN);

@@ -60,7 +60,7 @@ pub enum RunError {
     Claimed(#[from] ClaimError),
     /// No plant answered within `controller.wait_for_plant_s`.
     #[error(
-        "no joint_state arrived on {service} (iceoryx2 file prefix {file_prefix}, root {root}) within {waited_s} s; {in_use}. Start plant-sim (or your bridge) with --prefix {prefix}, or raise controller.wait_for_plant_s"
+        "no joint_state arrived on {service} ({files}) within {waited_s} s; {in_use}; start plant-sim (or your bridge) with --prefix {prefix}, or raise controller.wait_for_plant_s"
     )]
     NoPlant {
         /// Service waited on.
@@ -69,10 +69,8 @@ pub enum RunError {
         waited_s: f64,
         /// Prefix in use.
         prefix: String,
-        /// The iceoryx2 file prefix this controller uses.
-        file_prefix: String,
-        /// The iceoryx2 root.
-        root: String,
+        /// The iceoryx2 file prefix and root this controller uses.
+        files: String,
         /// The iceoryx2 file and service prefixes found on this machine (a bridge with a
         /// wrong file prefix or root shows here).
         in_use: String,
@@ -235,8 +233,11 @@ impl<'a> ControllerLoop<'a> {
                     service,
                     waited_s: sh.wait_for_plant_ns as f64 * 1e-9,
                     prefix: opts.bus.prefix.clone(),
-                    file_prefix: opts.bus.file_prefix(),
-                    root: opts.bus.root.clone(),
+                    files: format!(
+                        "iceoryx2 file prefix {}, root {}",
+                        opts.bus.file_prefix(),
+                        opts.bus.root
+                    ),
                 });
             }
             Err(NotFound::NoForce) => return Err(RunError::NoForce { service }),
