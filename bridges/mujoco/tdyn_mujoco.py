@@ -15,9 +15,10 @@ The environment, from the scenario's ``[plant.environment]``:
   MuJoCo force evaluation (``mjcb_passive``, so also at every RK4 stage), exactly as
   plant-sim integrates its contact.
 - ``--contact mujoco``: MuJoCo's own contact: a sphere of ``--tip-radius`` at the tool
-  point against a height field of ``z_s(y)``, frictionless (condim 1), its soft-constraint
-  stiffness set so that a static push penetrates as the scenario's ``K_E`` would (impedance
-  at its minimum, the direct ``solref`` scaled by MuJoCo's own constraint inertia).
+  point against a plane kept tangent to ``z_s(y)`` under it, frictionless (condim 1), its
+  soft-constraint stiffness set so that the contact pushes back as the scenario's ``K_E``
+  would (impedance at its minimum, the direct ``solref`` scaled by MuJoCo's own constraint
+  inertia); ``--solref 0.02,1`` takes MuJoCo's default soft contact instead.
 
 The sensed force is published with the project's convention: the force the tool exerts ON
 the environment, world axes (pressing down gives ``f_z < 0``).

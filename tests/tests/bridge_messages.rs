@@ -178,7 +178,8 @@ fn state_service(
         .max_publishers(qos::MAX_PUBLISHERS)
         .max_subscribers(qos::MAX_SUBSCRIBERS)
         .max_nodes(qos::MAX_NODES)
-        .create()
+        // The controller may open it first (the fake plant starts on its own thread).
+        .open_or_create()
         .unwrap()
 }
 
