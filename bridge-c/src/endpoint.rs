@@ -7,6 +7,7 @@
 //! aside, see `tests/tests/no_alloc.rs`), locks, logs or formats.
 
 use core::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::Duration;
 
 use tdyn_plant_sim::bridge::events::{self, EventLogger};
@@ -292,7 +293,7 @@ pub struct Endpoint {
     released: bool,
     missed_run: u64,
     commands: u64,
-    interrupt: AtomicBool,
+    interrupt: Arc<AtomicBool>,
     thread: libc::pthread_t,
     // Last: the node outlives its ports, the claim outlives them all.
     _bus: Bus,
@@ -367,7 +368,7 @@ impl Endpoint {
             released: false,
             missed_run: 0,
             commands: 0,
-            interrupt: AtomicBool::new(false),
+            interrupt: Arc::new(AtomicBool::new(false)),
             // SAFETY: pthread_self has no preconditions.
             thread: unsafe { libc::pthread_self() },
             cfg,
@@ -583,6 +584,12 @@ impl Endpoint {
     /// atomic store: safe from a signal handler and from another thread.
     pub fn interrupt(&self) {
         self.interrupt.store(true, Ordering::Relaxed);
+    }
+
+    /// The flag [`Endpoint::interrupt`] sets, for a caller that must set it without touching
+    /// the endpoint (a signal handler while the loop's thread is inside a call).
+    pub fn interrupt_flag(&self) -> Arc<AtomicBool> {
+        self.interrupt.clone()
     }
 
     /// The controller as the bridge sees it.

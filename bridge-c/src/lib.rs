@@ -23,8 +23,10 @@ pub mod endpoint;
 pub mod error;
 
 use core::ffi::{CStr, c_char};
+use core::sync::atomic::{AtomicBool, Ordering};
 use core::time::Duration;
 use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::sync::Arc;
 
 use endpoint::{Clocking, Endpoint, EndpointConfig, EndpointError, Reading, Waited};
 use tdyn_plant_sim::bridge::keeper::Apply;
@@ -133,6 +135,9 @@ pub const TDYN_STRUCT_COUNTS: u32 = 5;
 /// An open bridge endpoint (opaque).
 #[derive(Debug)]
 pub struct TdynBridge {
+    /// The endpoint's interrupt flag, apart from it: `tdyn_bridge_interrupt` reaches it
+    /// without a reference to the endpoint, which the loop's thread may hold at that moment.
+    interrupt: Arc<AtomicBool>,
     ep: Endpoint,
 }
 
@@ -328,14 +333,16 @@ fn endpoint_error(e: &EndpointError) -> i32 {
 /// # Safety
 /// `b` is NULL or a handle from `tdyn_bridge_open` not yet closed.
 unsafe fn handle<'a>(b: *mut TdynBridge, call: &str) -> Result<&'a mut Endpoint, i32> {
-    // SAFETY: the caller's contract.
-    let Some(b) = (unsafe { b.as_mut() }) else {
+    if b.is_null() {
         return Err(fail(
             TDYN_ERR_ARGUMENT,
             format_args!("{call}: the handle is NULL: open one with tdyn_bridge_open"),
         ));
-    };
-    if !b.ep.on_own_thread() {
+    }
+    // SAFETY: the caller's contract; only the endpoint is borrowed, not the interrupt flag
+    // beside it (a signal handler may set that one meanwhile).
+    let ep = unsafe { &mut (*b).ep };
+    if !ep.on_own_thread() {
         return Err(fail(
             TDYN_ERR_ORDER,
             format_args!(
@@ -343,7 +350,7 @@ unsafe fn handle<'a>(b: *mut TdynBridge, call: &str) -> Result<&'a mut Endpoint,
             ),
         ));
     }
-    Ok(&mut b.ep)
+    Ok(ep)
 }
 
 fn mode_to_c(m: Option<ControllerMode>) -> u32 {
@@ -529,7 +536,10 @@ pub unsafe extern "C" fn tdyn_bridge_open(
         };
         match Endpoint::open(cfg) {
             Ok(ep) => {
-                *out = Box::into_raw(Box::new(TdynBridge { ep }));
+                *out = Box::into_raw(Box::new(TdynBridge {
+                    interrupt: ep.interrupt_flag(),
+                    ep,
+                }));
                 error::clear();
                 TDYN_OK
             }
@@ -749,9 +759,10 @@ pub unsafe extern "C" fn tdyn_bridge_read_counts(
 /// `b` is NULL (nothing happens) or an open handle.
 #[unsafe(no_mangle)]
 pub unsafe extern "C" fn tdyn_bridge_interrupt(b: *const TdynBridge) {
-    // SAFETY: the caller's contract; only an atomic is touched.
-    if let Some(b) = unsafe { b.as_ref() } {
-        b.ep.interrupt();
+    if !b.is_null() {
+        // SAFETY: the caller's contract; only the flag is read, never the endpoint.
+        let flag = unsafe { &(*b).interrupt };
+        flag.store(true, Ordering::Relaxed);
     }
 }
 

@@ -16,7 +16,7 @@ fn checked_in_header_matches_the_sources() {
     bindings.write(&mut fresh);
     let fresh = String::from_utf8(fresh).expect("UTF-8 header");
     let path = dir.join("include/tdyn_bridge.h");
-    if std::env::var_os("TDYN_BLESS").is_some() {
+    if std::env::var_os("TDYN_BLESS").is_some_and(|v| !v.is_empty()) {
         std::fs::write(&path, &fresh).expect("write include/tdyn_bridge.h");
         return;
     }
