@@ -69,6 +69,7 @@ fn close_the_loop(
     plant_args: &[&str],
     controller_args: &[&str],
 ) -> (PathBuf, String, String) {
+    let _one = bridge_common::one_loop_at_a_time();
     let mut plant = Command::new(exe);
     plant
         .args(plant_args)

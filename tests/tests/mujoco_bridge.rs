@@ -47,6 +47,9 @@ fn python() -> Option<PathBuf> {
 /// Runs the MuJoCo bridge with `args` and the controller; returns the figures of the
 /// controller's record and the bridge's summary.
 fn run(py: &PathBuf, test: &str, args: &[&str]) -> (Value, Value) {
+    // The reference first: it runs a loop of its own.
+    bridge_common::plant_sim_figures();
+    let _one = bridge_common::one_loop_at_a_time();
     let sb = Sandbox::new(test);
     let summary = sb.dir.join("bridge.json");
     let mut bridge = Command::new(py);

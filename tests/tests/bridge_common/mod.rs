@@ -4,7 +4,7 @@
 //! 1 mm for heights).
 
 use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
+use std::sync::{Mutex, MutexGuard, OnceLock};
 use std::time::Duration;
 
 use serde_json::Value;
@@ -12,6 +12,14 @@ use tdyn_tests::{Sandbox, bin_dir, run_with_timeout};
 
 /// Safety timeout of a whole run (not a timing assertion).
 pub const RUN_TIMEOUT: Duration = Duration::from_secs(120);
+
+/// One closed loop at a time in a test binary: two processes of a lockstep run poll at full
+/// speed, and on a 2-core machine a real-time run beside them would miss its periods. (Not a
+/// timing assertion: the lockstep figures do not depend on it; the real-time run's health does.)
+pub fn one_loop_at_a_time() -> MutexGuard<'static, ()> {
+    static LOCK: Mutex<()> = Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
 
 /// The workspace root.
 pub fn workspace() -> PathBuf {
@@ -39,10 +47,11 @@ pub fn bridge_lib_dir() -> PathBuf {
 }
 
 /// plant-sim's figures of the paper scenario in lockstep, as `tdyn run` reports them
-/// (computed once per test binary).
+/// (computed once per test binary; call it without holding [`one_loop_at_a_time`]).
 pub fn plant_sim_figures() -> &'static Value {
     static FIGURES: OnceLock<Value> = OnceLock::new();
     FIGURES.get_or_init(|| {
+        let _one = one_loop_at_a_time();
         let sb = Sandbox::new("bridge_reference");
         let out = sb.dir.join("out");
         let mut cmd = sb.command("tdyn");
