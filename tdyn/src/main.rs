@@ -18,6 +18,7 @@ mod analyze;
 mod arm_report;
 mod convert;
 mod design;
+mod figures;
 mod plots;
 mod record;
 mod report;
@@ -73,6 +74,9 @@ enum Cmd {
     Record(record::RecordArgs),
     /// Convert a controller record (controller --record, or record.bin of tdyn run) to MCAP.
     Convert(convert::ConvertArgs),
+    /// Internal: the physics figures of a controller record as JSON (runs of other plants).
+    #[command(name = "record-figures", hide = true)]
+    RecordFigures(figures::FiguresArgs),
 }
 
 /// The exit code of an error: bad input 2, a failed run its own code, ctrl-c 130, else 1.
@@ -148,6 +152,10 @@ fn main() -> ExitCode {
         Cmd::Record(args) => record::run(&args, &stop).map(|()| 0),
         Cmd::Convert(args) => convert::run(&args).map(|line| {
             println!("{line}");
+            0
+        }),
+        Cmd::RecordFigures(args) => figures::run(&args).map(|json| {
+            println!("{json}");
             0
         }),
     };
