@@ -11,7 +11,7 @@ use std::time::Duration;
 use tdyn_controller::RunRecord;
 use tdyn_protocol::{
     ControllerMode, ControllerStatus, ForceSensor, JointState, JointTorque, PlantStatus, Sub,
-    plant_flags, sensor_flags,
+    Topic, plant_flags, sensor_flags,
 };
 use tdyn_tests::{
     Proc, Sandbox, children_of, edit, paper_scenario, paper_start_q, pid_alive, read_plant_summary,
@@ -294,7 +294,11 @@ fn spawn_state_collector(
         unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
         let cfg = tdyn_protocol::BusConfig::with_root(&prefix, tdyn_tests::TEST_ROOT).unwrap();
         let bus = tdyn_protocol::Bus::open("test-collector", &cfg).unwrap();
-        let sub = bus.subscriber::<JointState>().unwrap();
+        // The largest buffer the service allows (half a second at 1 kHz): a busy machine may
+        // keep this thread from running for a while, and every state of the window is needed.
+        let sub = bus
+            .subscriber_with_buffer::<JointState>(JointState::MAX_BUFFER)
+            .unwrap();
         let ev = bus.listener::<JointState>().unwrap();
         let mut states = Vec::with_capacity(100_000);
         while !stop.load(Ordering::Relaxed) {
