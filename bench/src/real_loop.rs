@@ -111,6 +111,7 @@ pub fn run_slice(
         plant_summary: Some(plant_path.clone()),
         output: ChildOutput::File(req.log.clone()),
         stop_grace: Duration::from_secs(5),
+        no_rt: false,
     };
     let pair = Pair::start(&spec)?;
     let exit = pair.supervise(stop, &mut |_| {});
@@ -163,6 +164,6 @@ mod tests {
         assert_eq!(c.task_cycles(), 12_000);
         assert_eq!(c.raw.rt.priority, Some(80));
         let p = tdyn_plant_sim::config::ValidatedPlant::from_text("bench", &text).unwrap();
-        assert!(p.raw.rt.lock_memory);
+        assert_eq!(p.raw.rt.lock_memory, Some(true));
     }
 }

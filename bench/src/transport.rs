@@ -434,10 +434,11 @@ fn measure_here(req: &TransportRequest) -> anyhow::Result<TransportResult> {
     };
     let priority = if t.blocking() { req.priority } else { None };
     let rt = tdyn_rt::setup::apply(&RtSettings {
+        realtime: true,
         priority,
         cpu: plant_cpu,
-        lock_memory: true,
-        prefault_stack_kib: 64,
+        lock_memory: Some(true),
+        prefault_stack_kib: Some(64),
     });
     let mut notes: Vec<String> = rt
         .warnings
@@ -792,10 +793,11 @@ pub fn echo_main(args: EchoArgs) -> anyhow::Result<()> {
     }
     let priority = (args.priority > 0).then_some(args.priority);
     let rt = tdyn_rt::setup::apply(&RtSettings {
+        realtime: true,
         priority,
         cpu: args.cpu,
-        lock_memory: true,
-        prefault_stack_kib: 64,
+        lock_memory: Some(true),
+        prefault_stack_kib: Some(64),
     });
     let mut port = 0;
     let mut end: Box<dyn EchoEnd> = match args.transport {

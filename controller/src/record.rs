@@ -106,6 +106,8 @@ pub struct LoopSummary {
     pub rt_warnings: Vec<String>,
     /// SCHED_FIFO priority obtained.
     pub rt_priority: Option<i32>,
+    /// What the phase lock did (`tick = "locked"` only).
+    pub lock: Option<tdyn_rt::LockReport>,
 }
 
 /// What a record says about its run before the first row.

@@ -48,6 +48,8 @@ pub struct PairSpec {
     pub output: ChildOutput,
     /// How long each child gets to stop after SIGINT before it is killed.
     pub stop_grace: Duration,
+    /// Ask both for no real-time treatment (`--no-rt`: shared machines).
+    pub no_rt: bool,
 }
 
 /// Starting the pair failed.
@@ -180,6 +182,9 @@ impl Pair {
         if let Some(p) = &spec.plant_summary {
             plant_cmd.arg("--summary").arg(p);
         }
+        if spec.no_rt {
+            plant_cmd.arg("--no-rt");
+        }
         let (out, err) = child_io(&spec.output)?;
         plant_cmd.stdout(out).stderr(err);
         let mut plant =
@@ -199,6 +204,9 @@ impl Pair {
             .stdin(Stdio::null());
         if let Some(r) = &spec.record {
             ctrl_cmd.arg("--record").arg(r);
+        }
+        if spec.no_rt {
+            ctrl_cmd.arg("--no-rt");
         }
         let (out, err) = match child_io(&spec.output) {
             Ok(io) => io,

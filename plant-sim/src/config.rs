@@ -103,6 +103,11 @@ pub struct PlantConfig {
     /// Study option: force readings published this many cycles late (default 0, at most 16).
     #[serde(default)]
     pub sensor_delay_cycles: u32,
+    /// Study option: the real-time clock runs this many ppm fast (+) or slow (-) against the
+    /// host's CLOCK_MONOTONIC, like a drive's crystal (default 0, at most +-1000; resolution 1
+    /// ns of the period). Physics still advances `period_s` per period.
+    #[serde(default)]
+    pub clock_ppm: f64,
     /// Runner behaviour.
     pub bridge: BridgeConfig,
     /// Real-time treatment of the plant thread.
@@ -148,6 +153,8 @@ pub struct ValidatedPlant {
     pub tau_step_max_nm: [f64; MAX_DOF],
     /// Period [ns].
     pub period_ns: u64,
+    /// Period of the real-time clock [ns]: `period_ns` shortened by `clock_ppm`.
+    pub clock_period_ns: u64,
     /// Where it came from.
     pub file: String,
 }
@@ -212,8 +219,10 @@ impl ValidatedPlant {
         .map_err(bt)?;
         p.rt.validate()
             .map_err(|m| ConfigError::new(file, "plant.rt", m))?;
+        check::within("clock_ppm", p.clock_ppm, -1000.0, 1000.0, "ppm").map_err(at)?;
         Ok(ValidatedPlant {
             period_ns: (p.period_s * 1e9).round() as u64,
+            clock_period_ns: (p.period_s * 1e9 / (1.0 + p.clock_ppm * 1e-6)).round() as u64,
             dof,
             safe_damping,
             tau_max_nm,

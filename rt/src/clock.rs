@@ -1,5 +1,7 @@
 //! Monotonic time and absolute-deadline periodic release.
 
+use crate::wait::Wait;
+
 /// CLOCK_MONOTONIC now, in nanoseconds.
 pub fn monotonic_ns() -> u64 {
     let mut ts = libc::timespec {
@@ -68,6 +70,21 @@ impl Periodic {
         }
     }
 
+    /// A clock whose first release is at `first_ns` (a phase-locked clock starts at the
+    /// phase it locks to).
+    pub fn starting_at(first_ns: u64, period_ns: u64) -> Periodic {
+        Periodic {
+            period_ns,
+            next_ns: first_ns,
+        }
+    }
+
+    /// Moves the next release by `delta_ns` (a phase lock's correction). The caller bounds
+    /// `delta_ns` well below a period, so that no release is skipped or doubled by it.
+    pub fn shift_next(&mut self, delta_ns: i64) {
+        self.next_ns = self.next_ns.saturating_add_signed(delta_ns);
+    }
+
     /// The next scheduled release [ns, CLOCK_MONOTONIC].
     pub fn next_ns(&self) -> u64 {
         self.next_ns
@@ -81,7 +98,13 @@ impl Periodic {
     /// Sleeps until the next release. Returns `None` if a signal interrupted the sleep
     /// (check the stop flag, then call again).
     pub fn wait(&mut self) -> Option<Release> {
-        if !sleep_until_ns(self.next_ns) && monotonic_ns() < self.next_ns {
+        self.wait_with(&Wait::SLEEP)
+    }
+
+    /// Waits for the next release as `wait` says (sleep, sleep then spin, or spin). Returns
+    /// `None` if a signal interrupted a sleep (check the stop flag, then call again).
+    pub fn wait_with(&mut self, wait: &Wait) -> Option<Release> {
+        if !wait.until(self.next_ns) {
             return None;
         }
         let actual_ns = monotonic_ns();
@@ -127,5 +150,21 @@ mod tests {
             skipped += r.skipped;
         }
         assert_eq!(last - first.unwrap(), (19 + skipped) * 1_000_000);
+    }
+
+    #[test]
+    fn a_shift_moves_only_the_next_release_and_the_period_stays() {
+        let t0 = monotonic_ns() + 1_000_000;
+        let mut clock = Periodic::starting_at(t0, 1_000_000);
+        assert_eq!(clock.next_ns(), t0);
+        clock.shift_next(-30_000);
+        let r = loop {
+            if let Some(r) = clock.wait() {
+                break r;
+            }
+        };
+        assert_eq!(r.scheduled_ns + r.skipped * 1_000_000, t0 - 30_000);
+        assert_eq!(r.deadline_ns, r.scheduled_ns + 1_000_000);
+        assert_eq!(clock.next_ns(), r.deadline_ns);
     }
 }

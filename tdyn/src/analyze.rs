@@ -446,6 +446,12 @@ pub fn timing_delay_cycles(clock: Clock, tick: Tick) -> (usize, &'static str) {
              its next tick, which holds it over the coming period (an answer later than that \
              adds a cycle)",
         ),
+        (Clock::Realtime, Tick::Locked) => (
+            0,
+            "tick = locked: the controller's clock is phase-locked to release just after each \
+             state, and its answer reaches the plant before the plant's next tick, which holds \
+             it over the coming period (a state later than the lock's grace adds a cycle)",
+        ),
         (Clock::Realtime, Tick::Timer) => (
             1,
             "tick = timer against a free-running real-time plant: depending on the two clocks' \

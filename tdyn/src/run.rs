@@ -44,9 +44,15 @@ pub struct RunArgs {
     /// deterministic). Default: the scenario's.
     #[arg(long)]
     pub plant_clock: Option<Clock>,
-    /// Controller tick: "timer" or "state". Default: the scenario's ("state" in lockstep).
+    /// Controller tick: "timer", "state" or "locked" (the timer phase-locked to the plant's
+    /// states). Default: the scenario's ("state" in lockstep).
     #[arg(long)]
     pub tick: Option<Tick>,
+    /// Run both loops without real-time treatment (normal scheduler, no locked memory),
+    /// whatever the scenario's [controller.rt] and [plant.rt] say: for shared machines. By
+    /// default both ask for SCHED_FIFO and locked memory where the rights allow.
+    #[arg(long)]
+    pub no_rt: bool,
     /// Service prefix (default: a fresh one per run, so runs never collide).
     #[arg(long)]
     pub prefix: Option<String>,
@@ -151,10 +157,11 @@ fn plan(args: &RunArgs) -> Result<Plan> {
         (None, Clock::Lockstep) => Tick::State,
         (None, Clock::Realtime) => ctrl.raw.tick,
     };
-    if clock == Clock::Lockstep && tick == Tick::Timer {
-        return Err(BadInput(
-            "--tick timer cannot run against a lockstep plant (the plant waits for each torque): use --tick state or --plant-clock realtime".into(),
-        )
+    if clock == Clock::Lockstep && tick != Tick::State {
+        return Err(BadInput(format!(
+            "--tick {} cannot run against a lockstep plant (the plant waits for each torque): use --tick state or --plant-clock realtime",
+            tick.name()
+        ))
         .into());
     }
     let prefix = args
@@ -262,6 +269,7 @@ pub fn run(args: &RunArgs, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
         plant_summary: Some(plant_path.clone()),
         output: ChildOutput::Inherit,
         stop_grace: Duration::from_secs(5),
+        no_rt: args.no_rt,
     };
     let pair = Pair::start(&spec)?;
     let total = plan.ctrl.task_cycles();

@@ -27,9 +27,18 @@ struct Args {
     /// Service prefix of the robot (default: $TDYN_PREFIX or "tdyn").
     #[arg(long)]
     prefix: Option<String>,
-    /// Override controller.tick: "timer" (own clock) or "state" (each joint_state releases a cycle).
+    /// Override controller.tick: "timer" (own clock), "state" (each joint_state releases a
+    /// cycle) or "locked" (own clock, phase-locked to the joint states).
     #[arg(long)]
     tick: Option<Tick>,
+    /// Override controller.wait: "sleep", "hybrid" (sleep, then spin controller.spin_us before
+    /// each release) or "spin" (isolated cores only).
+    #[arg(long)]
+    wait: Option<tdyn_rt::WaitMode>,
+    /// Ask for no real-time treatment (normal scheduler, no locked memory), whatever
+    /// [controller.rt] says: for shared machines.
+    #[arg(long)]
+    no_rt: bool,
     /// Stream the per-cycle run record (bincode) to this file.
     #[arg(long)]
     record: Option<PathBuf>,
@@ -50,6 +59,12 @@ fn main() -> ExitCode {
     let cfg = match read_scenario_text(args.scenario.as_deref()).and_then(|(file, text)| {
         let mut parsed: tdyn_controller::config::ControllerFile = parse_toml(&file, &text)?;
         parsed.controller.allow_unstable |= args.allow_unstable;
+        if let Some(w) = args.wait {
+            parsed.controller.wait = w;
+        }
+        if args.no_rt {
+            parsed.controller.rt = parsed.controller.rt.off();
+        }
         Validated::new(&file, parsed)
     }) {
         Ok(c) => c,

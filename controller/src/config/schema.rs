@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use serde::Deserialize;
 use tdyn_analysis::Discretization;
 use tdyn_model::TwoLinkParams;
-use tdyn_rt::RtSettings;
+use tdyn_rt::{LockSettings, RtSettings, WaitMode};
 
 use crate::core::task::TaskConfig;
 
@@ -33,6 +33,9 @@ pub enum Tick {
     Timer,
     /// Each new joint_state releases one cycle (the plant owns the clock).
     State,
+    /// Own clock, phase-locked to the plant's states: each release comes `lock.margin_us`
+    /// after the state (a bus's distributed clock).
+    Locked,
 }
 
 impl Tick {
@@ -41,6 +44,7 @@ impl Tick {
         match self {
             Tick::Timer => "timer",
             Tick::State => "state",
+            Tick::Locked => "locked",
         }
     }
 }
@@ -51,8 +55,9 @@ impl core::str::FromStr for Tick {
         match s {
             "timer" => Ok(Tick::Timer),
             "state" => Ok(Tick::State),
+            "locked" => Ok(Tick::Locked),
             other => Err(format!(
-                "unknown tick {other:?}: use \"timer\" (own clock) or \"state\" (each joint_state releases a cycle)"
+                "unknown tick {other:?}: use \"timer\" (own clock), \"state\" (each joint_state releases a cycle) or \"locked\" (own clock, phase-locked to the states)"
             )),
         }
     }
@@ -203,6 +208,16 @@ pub struct ControllerConfig {
     /// How cycles are released.
     #[serde(default)]
     pub tick: Tick,
+    /// How the loop waits for its release: `sleep`, `hybrid` (sleep, then spin the last
+    /// `spin_us`) or `spin` (isolated cores only).
+    #[serde(default)]
+    pub wait: WaitMode,
+    /// `wait = "hybrid"`: spin this long before each release [us].
+    #[serde(default = "default_spin_us")]
+    pub spin_us: f64,
+    /// The phase lock of `tick = "locked"`.
+    #[serde(default)]
+    pub lock: LockSettings,
     /// Discretization of every `H_i` (`tustin` or `zoh`).
     #[serde(default)]
     pub discretization: Discretization,
@@ -244,6 +259,9 @@ fn default_wait() -> f64 {
 }
 fn default_status_every() -> u64 {
     100
+}
+fn default_spin_us() -> f64 {
+    100.0
 }
 
 /// What the controller reads from a scenario file. The plant's table is read only for the

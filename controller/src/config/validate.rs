@@ -6,7 +6,7 @@
 
 use tdyn_analysis::SosFilter;
 use tdyn_model::{Elbow, TwoLinkPlanar};
-use tdyn_rt::RtSettings;
+use tdyn_rt::{LockConfig, RtSettings, Wait};
 use tdyn_scenario::check::{self, per};
 use tdyn_scenario::{ConfigError, KeyError, parse_toml};
 
@@ -43,8 +43,13 @@ pub struct ShellSettings {
     pub lockstep_timeout_ns: u64,
     /// No state for this long ends a task run [ns].
     pub plant_lost_ns: u64,
-    /// Real-time treatment of the loop thread.
+    /// Real-time treatment of the loop thread (as given; resolved at start, when the plant's
+    /// clock is known).
     pub rt: RtSettings,
+    /// How the loop waits for its release.
+    pub wait: Wait,
+    /// The phase lock (`tick = "locked"`).
+    pub lock: LockConfig,
     /// Joints the plant must have.
     pub dof: usize,
 }
@@ -194,6 +199,19 @@ impl Validated {
         check::within("mass_kg", env.mass_kg, 0.0, 1e6, "kg").map_err(at(ee))?;
         c.rt.validate()
             .map_err(|m| ConfigError::new(file, "controller.rt", m))?;
+        let period_ns = (period_s * 1e9).round() as u64;
+        let lock = c
+            .lock
+            .validate(period_ns)
+            .map_err(|m| ConfigError::new(file, "controller.lock", m))?;
+        let spin_us = check::within(
+            "spin_us",
+            c.spin_us,
+            0.0,
+            period_s * 1e6,
+            "us (at most the period)",
+        )
+        .map_err(at("controller"))?;
         if !c.allow_unstable {
             for name in PLANAR2_AXES {
                 check_contact_stability(name, &c.axes[name], period_s, c.discretization, env)
@@ -241,6 +259,11 @@ impl Validated {
                 lockstep_timeout_ns: secs(w.lockstep_timeout_s),
                 plant_lost_ns: secs(w.plant_lost_s),
                 rt: c.rt.clone(),
+                wait: Wait {
+                    mode: c.wait,
+                    spin_ns: (spin_us * 1000.0).round() as u64,
+                },
+                lock,
                 dof,
             },
             file: file.to_string(),

@@ -234,9 +234,10 @@ impl<'a> ControllerLoop<'a> {
         check_found(cfg, &found, &service)?;
         let lockstep = found.lockstep;
         let mut tick = opts.tick.unwrap_or(sh.tick);
-        if lockstep && tick == Tick::Timer {
+        if lockstep && tick != Tick::State {
             warn!(
-                "the plant runs in lockstep and waits for each torque; using tick = \"state\" instead of \"timer\""
+                "the plant runs in lockstep and waits for each torque; using tick = \"state\" instead of \"{}\"",
+                tick.name()
             );
             tick = Tick::State;
         }
@@ -268,13 +269,24 @@ impl<'a> ControllerLoop<'a> {
             )?),
             None => None,
         };
-        let rt = tdyn_rt::setup::apply(&sh.rt);
+        let rt = tdyn_rt::setup::apply(
+            &sh.rt
+                .resolve(tdyn_rt::setup::DEFAULT_CONTROLLER_PRIORITY, !lockstep),
+        );
         for w in &rt.warnings {
             warn!("{w}");
         }
         let now = monotonic_ns();
         let source = match tick {
-            Tick::Timer => ReleaseSource::timer(sh.period_ns),
+            Tick::Timer => ReleaseSource::timer(sh.period_ns, sh.wait),
+            Tick::Locked => {
+                if !release::stamp_on_our_clock(&found.state, now) {
+                    warn!(
+                        "the plant's state stamps are not on this host's CLOCK_MONOTONIC: tick = \"locked\" cannot measure the phase and runs as a free timer; stamp states with CLOCK_MONOTONIC, or use tick = \"state\""
+                    );
+                }
+                ReleaseSource::locked(sh.lock, sh.wait, &found.state, now)
+            }
             Tick::State => ReleaseSource::state(
                 lockstep,
                 if lockstep {
@@ -283,14 +295,17 @@ impl<'a> ControllerLoop<'a> {
                     sh.period_ns
                 },
                 sh.period_ns,
+                sh.wait,
                 found.state,
             ),
         };
         let tracker = InputTracker::new(
             TrackerConfig {
+                // Locked: one release per state, so task time follows the plant's seq, which
+                // also keeps it right when a state comes too late for its release.
                 clocking: match tick {
                     Tick::Timer => Clocking::Timer,
-                    Tick::State => Clocking::State,
+                    Tick::State | Tick::Locked => Clocking::State,
                 },
                 lockstep,
                 period_ns: sh.period_ns,
@@ -401,7 +416,8 @@ impl<'a> ControllerLoop<'a> {
                 deadline_ns: rel.deadline_ns,
                 skipped: rel.skipped,
                 end_ns,
-                sample_age_ns: (!self.lockstep && rel.state.is_some())
+                // Every release's, also one that found no new state and used the one before.
+                sample_age_ns: (!self.lockstep)
                     .then(|| rel.actual_ns.saturating_sub(state.stamp_ns)),
             },
             wire_flags,
@@ -509,7 +525,9 @@ impl<'a> ControllerLoop<'a> {
             tick: match self.tick {
                 Tick::Timer => 0,
                 Tick::State => 1,
+                Tick::Locked => 2,
             },
+            phase_offset_ns: self.source.phase_offset_ns(),
             task_time_ns: self.tracker.task_cycle() * self.cfg.shell.period_ns,
             task_duration_ns: if self.opts.run_forever {
                 u64::MAX
@@ -576,7 +594,23 @@ impl<'a> ControllerLoop<'a> {
             wall_s,
             rt_warnings: self.rt.warnings.clone(),
             rt_priority: self.rt.priority,
+            lock: self.source.lock_report(),
         };
+        if let Some(l) = &summary.lock {
+            info!(
+                "phase lock: {:?} at the end, locked in {} of {} releases (first after {}), {} lost; plant clock {:+.1} ppm; late states waited for {} (missed {}), |phase error| p99 {} us",
+                l.state,
+                l.locked_releases,
+                l.releases,
+                l.first_lock_after_releases
+                    .map_or("never".to_string(), |n| n.to_string()),
+                l.losses,
+                l.plant_offset_ppm,
+                l.late_waited,
+                l.late_missed,
+                l.abs_error_ns[3] / 1000
+            );
+        }
         self.logger.finish();
         info!(
             "stopped after {} cycles in {wall_s:.2} s: {} deadline misses (longest run {}), {} safe-mode entries, wake-up p99 {} us",

@@ -39,6 +39,10 @@ struct Args {
     /// Check the configuration and exit.
     #[arg(long)]
     check: bool,
+    /// Ask for no real-time treatment (normal scheduler, no locked memory), whatever
+    /// [plant.rt] says: for shared machines.
+    #[arg(long)]
+    no_rt: bool,
 }
 
 fn main() -> ExitCode {
@@ -84,17 +88,31 @@ fn main() -> ExitCode {
             return ExitCode::from(1);
         }
     };
+    let clock = args.clock.unwrap_or(cfg.raw.clock);
+    let rt = if args.no_rt {
+        cfg.raw.rt.off()
+    } else {
+        // Real time by default for a real-time clock; a lockstep plant is not timed.
+        cfg.raw.rt.resolve(
+            tdyn_rt::setup::DEFAULT_PLANT_PRIORITY,
+            clock == Clock::Realtime,
+        )
+    };
     let opts = RunnerOptions {
         bus,
-        clock: args.clock.unwrap_or(cfg.raw.clock),
-        period_ns: cfg.period_ns,
+        clock,
+        // plant.clock_ppm (a study option) shortens the real-time clock's period.
+        period_ns: match clock {
+            Clock::Realtime => cfg.clock_period_ns,
+            Clock::Lockstep => cfg.period_ns,
+        },
         hold_cycles: cfg.raw.bridge.hold_cycles,
         safe_damping: cfg.safe_damping,
         tau_max_nm: cfg.tau_max_nm,
         tau_step_max_nm: cfg.tau_step_max_nm,
         status_every_cycles: cfg.raw.bridge.status_every_cycles,
         max_cycles: args.cycles,
-        rt: cfg.raw.rt.clone(),
+        rt,
         stop,
         republish_ns: 100_000_000,
     };
