@@ -111,26 +111,35 @@ pub struct CyclictestRequest {
     pub duration_s: u64,
     /// Histogram range [us] (1 us buckets); latencies above count as overflows.
     pub histogram_max_us: u64,
+    /// Pin the thread to this CPU (`-a`): the controller loop's, so that the floor is
+    /// measured where the loop runs.
+    pub cpu: Option<usize>,
 }
 
 impl CyclictestRequest {
     /// cyclictest's arguments: memory locked like the loop (`-m`), one thread, quiet with
-    /// the histogram and summary at the end.
+    /// the histogram and summary at the end, pinned to the loop's CPU where it has one.
     pub fn args(&self) -> Vec<String> {
-        vec![
-            "-m".into(),
-            "-q".into(),
-            "-t".into(),
-            "1".into(),
-            "-p".into(),
-            self.priority.to_string(),
-            "-i".into(),
-            self.interval_us.to_string(),
-            "-D".into(),
-            self.duration_s.to_string(),
-            "-h".into(),
-            self.histogram_max_us.to_string(),
-        ]
+        let pin = self
+            .cpu
+            .map(|c| vec!["-a".to_string(), c.to_string()])
+            .unwrap_or_default();
+        pin.into_iter()
+            .chain([
+                "-m".into(),
+                "-q".into(),
+                "-t".into(),
+                "1".into(),
+                "-p".into(),
+                self.priority.to_string(),
+                "-i".into(),
+                self.interval_us.to_string(),
+                "-D".into(),
+                self.duration_s.to_string(),
+                "-h".into(),
+                self.histogram_max_us.to_string(),
+            ])
+            .collect()
     }
 }
 
@@ -523,10 +532,16 @@ mod tests {
             priority: 80,
             duration_s: 10,
             histogram_max_us: 100_000,
+            cpu: None,
         };
         assert_eq!(
             req.args().join(" "),
             "-m -q -t 1 -p 80 -i 1000 -D 10 -h 100000"
         );
+        let pinned = CyclictestRequest {
+            cpu: Some(1),
+            ..req
+        };
+        assert!(pinned.args().join(" ").starts_with("-a 1 -m"));
     }
 }

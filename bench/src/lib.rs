@@ -23,6 +23,8 @@
 pub mod cyclictest;
 pub mod dist;
 pub mod machine;
+pub mod modes;
+pub mod procfs;
 pub mod real_loop;
 pub mod report;
 pub mod stress;
@@ -35,6 +37,7 @@ use std::time::Duration;
 
 use tdyn_launch::{BadInput, Binaries, Interrupted};
 
+pub use modes::LoopMode;
 pub use real_loop::LoopFigures;
 pub use transport::{ECHO_SUBCOMMAND, EchoArgs, echo_main};
 
@@ -52,7 +55,7 @@ const CYCLICTEST_HISTOGRAM_MAX_US: u64 = 100_000;
 /// What releases the controller's cycles in the real loop (the controller's own setting).
 pub use tdyn_controller::Tick;
 
-/// `tdyn bench [--duration S] [--slices N] [--load] [--tick timer|state] [--out DIR]`.
+/// `tdyn bench [--duration S] [--slices N] [--load] [--modes M,M,...] [--out DIR]`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct BenchArgs {
     /// Seconds of cyclictest and seconds of the real loop per part (split into slices), and
@@ -66,9 +69,14 @@ pub struct BenchArgs {
     /// Run everything a second time under stress-ng CPU and memory load.
     #[arg(long)]
     pub load: bool,
-    /// What releases the controller's cycle in the real loop.
-    #[arg(long, default_value = "timer")]
-    pub tick: Tick,
+    /// The real loop's modes, each `tick` or `tick+wait` (ticks: state, timer, locked; waits:
+    /// sleep, hybrid, spin): each slice runs cyclictest, then every mode for the slice's
+    /// length [default: state,timer,locked,locked+hybrid,locked+spin].
+    #[arg(long, value_delimiter = ',', conflicts_with = "tick")]
+    pub modes: Vec<LoopMode>,
+    /// Only this tick, sleeping (the same as `--modes <tick>`).
+    #[arg(long)]
+    pub tick: Option<Tick>,
     /// Directory for bench.json, the latency PNGs and the loop's logs (created if missing).
     #[arg(long, default_value = "out/bench")]
     pub out: PathBuf,
@@ -90,6 +98,17 @@ pub struct BenchArgs {
     /// Timed round trips per transport [default: as many as fit in a quarter of --duration].
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     pub round_trips: Option<u64>,
+}
+
+impl BenchArgs {
+    /// The loop's modes this run compares.
+    pub fn modes(&self) -> Vec<LoopMode> {
+        match (self.tick, self.modes.is_empty()) {
+            (Some(t), _) => vec![LoopMode::new(t, tdyn_rt::WaitMode::Sleep)],
+            (None, true) => LoopMode::DEFAULT.to_vec(),
+            (None, false) => self.modes.clone(),
+        }
+    }
 }
 
 /// The default number of slices for `duration_s`: slices of 2 s up to 10 s (one slice
@@ -318,9 +337,9 @@ fn remove_shm_files(dir: &Path, prefix: &str) {
     }
 }
 
-/// Removes the slice logs (`slice-<n>.log`) of an earlier run from `dir`, so that a log of a
-/// run with more slices is not mistaken for this run's. Nothing else there is touched: the
-/// folder is under the user's `--out`.
+/// Removes the slice logs (`slice-<n>.log`, `slice-<n>-<mode>.log`) of an earlier run from
+/// `dir`, so that a log of a run with more slices is not mistaken for this run's. Nothing else
+/// there is touched: the folder is under the user's `--out`.
 fn remove_slice_logs(dir: &Path) {
     let Ok(entries) = std::fs::read_dir(dir) else {
         return;
@@ -330,7 +349,13 @@ fn remove_slice_logs(dir: &Path) {
         let is_log = name
             .strip_prefix("slice-")
             .and_then(|r| r.strip_suffix(".log"))
-            .is_some_and(|n| !n.is_empty() && n.chars().all(|c| c.is_ascii_digit()));
+            .is_some_and(|r| {
+                let (n, mode) = r.split_once('-').unwrap_or((r, "x"));
+                !n.is_empty()
+                    && n.chars().all(|c| c.is_ascii_digit())
+                    && !mode.is_empty()
+                    && mode.chars().all(|c| c.is_ascii_lowercase() || c == '+')
+            });
         if is_log && e.file_type().is_ok_and(|t| t.is_file()) {
             let _ = std::fs::remove_file(e.path());
         }
@@ -379,12 +404,16 @@ fn run_part(ctx: &PartContext, load: Option<String>) -> PartReport {
         }
         remove_slice_logs(&log_dir);
     }
+    let modes = args.modes();
+    let (ctrl_cpu, plant_cpu) = real_loop::loop_cpus();
+    part.loop_cpus = (ctrl_cpu, plant_cpu);
     let mut cyc_results = Vec::new();
     let mut cyc_errors = Vec::new();
     let mut cyc_steal = StealSum::default();
-    let mut loop_results = Vec::new();
-    let mut loop_errors = Vec::new();
-    let mut loop_steal = StealSum::default();
+    // Per mode: its slices' figures, errors and steal.
+    let mut loop_results: Vec<Vec<LoopFigures>> = vec![Vec::new(); modes.len()];
+    let mut loop_errors: Vec<Vec<String>> = vec![Vec::new(); modes.len()];
+    let mut loop_steal: Vec<StealSum> = vec![StealSum::default(); modes.len()];
     let n = ctx.plan.len();
     let mut interrupted_here = false;
     for (i, &slice_s) in ctx.plan.iter().enumerate() {
@@ -405,6 +434,7 @@ fn run_part(ctx: &PartContext, load: Option<String>) -> PartReport {
                 priority: args.priority,
                 duration_s: slice_s,
                 histogram_max_us: CYCLICTEST_HISTOGRAM_MAX_US,
+                cpu: ctrl_cpu,
             };
             let result = cyclictest::run(&req, ctx.stop);
             cyc_steal.add(steal.ticks());
@@ -422,22 +452,29 @@ fn run_part(ctx: &PartContext, load: Option<String>) -> PartReport {
                 }
             }
         }
-        if !args.skip_loop && !interrupted_here {
+        // Each slice starts with the next mode, so that no mode always follows cyclictest
+        // (or always runs last) on a host whose load drifts.
+        for k in 0..modes.len() {
+            if args.skip_loop || interrupted_here {
+                break;
+            }
+            let m = (i + k) % modes.len();
+            let mode = modes[m];
             eprintln!(
-                "tdyn bench: slice {}/{n}: the real loop, {slice_s} s, tick {}",
+                "tdyn bench: slice {}/{n}: the real loop, {slice_s} s, {}",
                 i + 1,
-                args.tick.name()
+                mode.name()
             );
             let steal = StealMeter::start();
             let result = match ctx.binaries {
                 Ok(bins) => real_loop::run_slice(
                     &real_loop::LoopRequest {
                         duration_s: slice_s,
-                        tick: args.tick,
+                        mode,
                         priority: args.priority,
                         work_dir: ctx.scratch.dir.clone(),
-                        log: log_dir.join(format!("slice-{}.log", i + 1)),
-                        prefix: ctx.scratch.prefix(&format!("loop{tag}-{i}")),
+                        log: log_dir.join(format!("slice-{}-{}.log", i + 1, mode.name())),
+                        prefix: ctx.scratch.prefix(&format!("loop{tag}-{i}-{m}")),
                         iox_root: ctx.scratch.iox_root.clone(),
                     },
                     bins,
@@ -445,28 +482,26 @@ fn run_part(ctx: &PartContext, load: Option<String>) -> PartReport {
                 ),
                 Err(e) => Err(anyhow::anyhow!("{e}")),
             };
-            loop_steal.add(steal.ticks());
+            loop_steal[m].add(steal.ticks());
             match result {
                 Ok(figures) => {
                     part.priority.controller_loop =
                         part.priority.controller_loop.or(figures.priority_obtained);
-                    slice.loop_wake_latency = Some(figures.wake_latency.into());
-                    slice.loop_deadline_misses = Some(figures.deadline_misses);
-                    loop_results.push(figures);
+                    slice.add_loop(mode, &figures);
+                    loop_results[m].push(figures);
                 }
                 Err(e) if interrupted(&e) => interrupted_here = true,
                 Err(e) => {
-                    slice.errors.push(format!("real loop: {e:#}"));
-                    loop_errors.push(format!("{e:#}"));
+                    slice
+                        .errors
+                        .push(format!("real loop {}: {e:#}", mode.name()));
+                    loop_errors[m].push(format!("{e:#}"));
                 }
             }
         }
         slice.steal_percent = slice_meter.percent();
         // A slice cut by ctrl-c before anything in it finished is left out.
-        if slice.cyclictest.is_some()
-            || slice.loop_wake_latency.is_some()
-            || !slice.errors.is_empty()
-        {
+        if slice.cyclictest.is_some() || !slice.loops.is_empty() || !slice.errors.is_empty() {
             part.slices.push(slice);
         }
     }
@@ -510,23 +545,31 @@ fn run_part(ctx: &PartContext, load: Option<String>) -> PartReport {
         }
     }
     if args.skip_loop {
-        part.rows.extend(Row::loop_skipped("--skip-loop"));
-    } else if loop_results.is_empty() {
-        part.rows.extend(match loop_errors.first() {
-            Some(e) => Row::loop_failed(e),
-            None => Row::loop_skipped(STOPPED),
-        });
-    } else {
-        let steal = loop_steal.percent();
-        part.note_steal("loop", steal);
-        part.loop_cycles = Some(loop_results.iter().map(|f| f.cycles).sum());
-        part.rows
-            .extend(Row::from_loop_slices(&loop_results, steal));
         part.notes
-            .extend(cut_short("real loop", &loop_errors, loop_results.len()));
-        if !loop_errors.is_empty() {
-            part.notes
-                .push(format!("the loop's logs are in {}", log_dir.display()));
+            .push("the real loop was left out (--skip-loop)".into());
+    } else {
+        for (m, mode) in modes.iter().enumerate() {
+            let steal = loop_steal[m].percent();
+            part.note_steal(&format!("loop {}", mode.name()), steal);
+            let mut lp = report::LoopPart::new(*mode, &loop_results[m], steal);
+            if loop_results[m].is_empty() {
+                lp.error = Some(
+                    loop_errors[m]
+                        .first()
+                        .cloned()
+                        .unwrap_or_else(|| STOPPED.to_string()),
+                );
+            }
+            lp.notes.extend(cut_short(
+                &format!("real loop {}", mode.name()),
+                &loop_errors[m],
+                loop_results[m].len(),
+            ));
+            if !loop_errors[m].is_empty() {
+                lp.notes
+                    .push(format!("the loop's logs are in {}", log_dir.display()));
+            }
+            part.loops.push(lp);
         }
     }
 
@@ -622,9 +665,11 @@ mod tests {
         for f in [
             "slice-1.log",
             "slice-12.log",
+            "slice-3-locked+hybrid.log",
             "slice-x.log",
             "notes.txt",
             "slice-.log",
+            "slice-2-.log",
         ] {
             std::fs::write(dir.join(f), "x").unwrap();
         }
@@ -637,7 +682,13 @@ mod tests {
         left.sort();
         assert_eq!(
             left,
-            ["notes.txt", "slice-.log", "slice-3.log.d", "slice-x.log"]
+            [
+                "notes.txt",
+                "slice-.log",
+                "slice-2-.log",
+                "slice-3.log.d",
+                "slice-x.log"
+            ]
         );
         std::fs::remove_dir_all(&dir).unwrap();
     }

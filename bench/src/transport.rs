@@ -536,7 +536,7 @@ fn measure_here(req: &TransportRequest) -> anyhow::Result<TransportResult> {
 }
 
 /// The CPUs this process may run on, in increasing order (empty if unknown).
-fn allowed_cpus() -> Vec<usize> {
+pub(crate) fn allowed_cpus() -> Vec<usize> {
     // SAFETY: `set` is a zeroed cpu_set_t that sched_getaffinity fills; CPU_ISSET reads
     // inside it for indices below CPU_SETSIZE.
     unsafe {

@@ -53,14 +53,24 @@ mod tests {
             "histograms stay out of the JSON"
         );
         assert_eq!(part["ratios"]["uds_p99_over_iceoryx2_event_p99"], 4.0);
-        let spread = &part["ratios"]["loop_wake_p999_over_cyclictest_p999_per_slice"];
+        let locked = &part["loops"][2];
+        assert_eq!(locked["mode"], "locked");
+        assert_eq!(locked["tick"], "locked");
+        assert_eq!(locked["wait"], "sleep");
+        let spread = &locked["wake_p999_over_cyclictest_p999_per_slice"];
         assert_eq!(
             (spread["n"].as_u64(), spread["median"].as_f64()),
             (Some(2), Some(0.85))
         );
+        assert_eq!(locked["rows"][0]["key"], "loop_wake_latency");
+        assert_eq!(part["locked_comparisons"][0]["e2e_p50_over_state"], 1.2);
         assert_eq!(
-            part["slices"][0]["loop_wake_p999_over_cyclictest_p999"],
+            part["slices"][0]["loops"][2]["wake_p999_over_cyclictest_p999"],
             1.2
+        );
+        assert_eq!(
+            v["modes"],
+            serde_json::json!(["state", "timer", "locked", "locked+hybrid", "locked+spin"])
         );
         assert_eq!(part["slices"][1]["cyclictest"]["p999_ns"], 2_000_000);
         assert_eq!(part["priority"]["requested"], 0);

@@ -19,13 +19,21 @@ use std::collections::BTreeMap;
 use serde::Serialize;
 use tdyn_protocol::Figures;
 
+use tdyn_rt::{LockReport, WaitMode};
+
 use crate::cyclictest::CyclictestResult;
 use crate::dist::{Dist, Spread, pooled_figures};
 use crate::machine::MachineFacts;
+use crate::modes::LoopMode;
+use crate::procfs::{ThreadDelta, ThreadInfo};
+use crate::real_loop::StateCounts;
 use crate::transport::{Transport, TransportResult};
 use crate::{BenchArgs, INTERVAL_US, LoopFigures, Tick};
 
-pub use verdict::{RTT_RATIO_TARGET, STEAL_LIMIT_PERCENT, WAKE_RATIO_TARGET, host_warning};
+pub use verdict::{
+    E2E_LOCKED_OVER_STATE_TARGET, E2E_LOCKED_OVER_TIMER_TARGET, RTT_RATIO_TARGET,
+    STEAL_LIMIT_PERCENT, WAKE_RATIO_TARGET, host_warning,
+};
 
 /// [`Figures`] in a serializable form [ns].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -225,28 +233,6 @@ impl Row {
             .collect()
     }
 
-    /// The loop's rows, all skipped.
-    pub fn loop_skipped(why: &str) -> Vec<Row> {
-        LOOP_ROWS
-            .iter()
-            .map(|&(k, l, t)| Row {
-                in_table: t,
-                ..Row::skipped(k, l, why)
-            })
-            .collect()
-    }
-
-    /// The loop's rows, all failed with `error`.
-    pub fn loop_failed(error: &str) -> Vec<Row> {
-        LOOP_ROWS
-            .iter()
-            .map(|&(k, l, t)| Row {
-                in_table: t,
-                ..Row::failed(k, l, error)
-            })
-            .collect()
-    }
-
     /// A transport's row.
     pub fn from_transport(r: &TransportResult, steal_percent: Option<f64>) -> Row {
         Row {
@@ -269,27 +255,40 @@ impl Row {
     }
 }
 
-/// One slice of a part: cyclictest for a few seconds, then the real loop for as long.
+/// One slice of a part: cyclictest for a few seconds, then each mode of the real loop for
+/// as long.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct SliceReport {
     /// 0, 1, ...
     pub index: usize,
-    /// Length of each of its two runs [s].
+    /// Length of each of its runs [s].
     pub duration_s: u64,
     /// cyclictest's figures.
     pub cyclictest: Option<FiguresNs>,
     /// cyclictest's wake-ups late by a whole interval.
     pub cyclictest_late_by_a_period: Option<u64>,
-    /// The loop's wake-up latency.
-    pub loop_wake_latency: Option<FiguresNs>,
-    /// The loop's deadline misses.
-    pub loop_deadline_misses: Option<u64>,
-    /// Loop wake-up p99.9 / cyclictest p99.9 in this slice.
-    pub loop_wake_p999_over_cyclictest_p999: Option<f64>,
+    /// Each mode of the loop that ran in this slice, in the order they ran.
+    pub loops: Vec<SliceLoop>,
     /// Steal during the slice [% of CPU time].
     pub steal_percent: Option<f64>,
     /// What failed in this slice.
     pub errors: Vec<String>,
+}
+
+/// One mode of the loop in one slice.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SliceLoop {
+    /// The mode's name (`locked+hybrid`).
+    pub mode: String,
+    /// Its wake-up latency.
+    pub wake_latency: FiguresNs,
+    /// Its end to end.
+    pub end_to_end: FiguresNs,
+    /// Its deadline misses.
+    pub deadline_misses: u64,
+    /// Loop wake-up p99.9 / cyclictest p99.9 in this slice (modes with a schedule of their
+    /// own only: the state tick's wake-up is 0 by definition).
+    pub wake_p999_over_cyclictest_p999: Option<f64>,
 }
 
 impl SliceReport {
@@ -300,20 +299,228 @@ impl SliceReport {
             duration_s,
             cyclictest: None,
             cyclictest_late_by_a_period: None,
-            loop_wake_latency: None,
-            loop_deadline_misses: None,
-            loop_wake_p999_over_cyclictest_p999: None,
+            loops: Vec::new(),
             steal_percent: None,
             errors: Vec::new(),
         }
     }
 
-    /// Computes the slice's ratio once both sides are in.
-    pub fn finish(&mut self) {
-        self.loop_wake_p999_over_cyclictest_p999 = ratio(
-            self.loop_wake_latency.map(|f| f.p999_ns),
-            self.cyclictest.map(|f| f.p999_ns),
-        );
+    /// Adds one mode's run.
+    pub fn add_loop(&mut self, mode: LoopMode, f: &LoopFigures) {
+        self.loops.push(SliceLoop {
+            mode: mode.name(),
+            wake_latency: f.wake_latency.into(),
+            end_to_end: f.end_to_end.into(),
+            deadline_misses: f.deadline_misses,
+            wake_p999_over_cyclictest_p999: None,
+        });
+    }
+
+    /// The run of `mode` in this slice.
+    pub fn loop_of(&self, mode: &str) -> Option<&SliceLoop> {
+        self.loops.iter().find(|l| l.mode == mode)
+    }
+
+    /// Computes the slice's ratios once all sides are in.
+    pub fn finish(&mut self, modes: &[LoopMode]) {
+        let cyc = self.cyclictest.map(|f| f.p999_ns);
+        for l in &mut self.loops {
+            let scheduled = modes
+                .iter()
+                .find(|m| m.name() == l.mode)
+                .is_some_and(LoopMode::has_schedule);
+            l.wake_p999_over_cyclictest_p999 = scheduled
+                .then(|| ratio(Some(l.wake_latency.p999_ns), cyc))
+                .flatten();
+        }
+    }
+}
+
+/// What the phase lock did in a mode's slices, added up.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LockSummary {
+    /// Releases of all slices.
+    pub releases: u64,
+    /// Of those, made while locked.
+    pub locked_releases: u64,
+    /// Share of releases made while locked [%].
+    pub locked_percent: f64,
+    /// Slices in which it locked.
+    pub slices_locked: usize,
+    /// Slices.
+    pub slices: usize,
+    /// Longest start until the first lock [releases].
+    pub first_lock_after_releases_max: Option<u64>,
+    /// Locks lost.
+    pub losses: u64,
+    /// Late states waited for, and of those not come within the grace time.
+    pub late_waited: u64,
+    /// Late states that did not come within the grace time.
+    pub late_missed: u64,
+    /// Longest wait for a late state [ns].
+    pub late_wait_max_ns: u64,
+    /// The plant's clock rate against the controller's, per slice [ppm].
+    pub plant_offset_ppm: Option<Spread>,
+    /// Largest |phase error| p99 of a slice while locked [ns].
+    pub abs_error_p99_ns_max: u64,
+    /// Largest step of a release away from `previous + period` [ns].
+    pub max_step_ns: u64,
+}
+
+impl LockSummary {
+    /// The slices' lock reports as one; `None` when there are none.
+    pub fn of(reports: &[&LockReport]) -> Option<LockSummary> {
+        if reports.is_empty() {
+            return None;
+        }
+        let sum = |f: fn(&LockReport) -> u64| reports.iter().map(|r| f(r)).sum::<u64>();
+        let releases = sum(|r| r.releases);
+        let locked = sum(|r| r.locked_releases);
+        let ppm: Vec<f64> = reports
+            .iter()
+            .filter(|r| r.first_lock_after_releases.is_some())
+            .map(|r| r.plant_offset_ppm)
+            .collect();
+        Some(LockSummary {
+            releases,
+            locked_releases: locked,
+            locked_percent: if releases > 0 {
+                100.0 * locked as f64 / releases as f64
+            } else {
+                0.0
+            },
+            slices_locked: ppm.len(),
+            slices: reports.len(),
+            first_lock_after_releases_max: reports
+                .iter()
+                .filter_map(|r| r.first_lock_after_releases)
+                .max(),
+            losses: sum(|r| r.losses),
+            late_waited: sum(|r| r.late_waited),
+            late_missed: sum(|r| r.late_missed),
+            late_wait_max_ns: reports
+                .iter()
+                .map(|r| r.late_wait_max_ns)
+                .max()
+                .unwrap_or(0),
+            plant_offset_ppm: Spread::of(&ppm),
+            abs_error_p99_ns_max: reports.iter().map(|r| r.abs_error_ns[3]).max().unwrap_or(0),
+            max_step_ns: reports.iter().map(|r| r.max_step_ns).max().unwrap_or(0),
+        })
+    }
+}
+
+/// One mode of the real loop over all slices of a part.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LoopPart {
+    /// The mode's name (`state`, `timer`, `locked`, `locked+hybrid`, ...).
+    pub mode: String,
+    /// What released the controller's cycles.
+    pub tick: Tick,
+    /// How it waited.
+    pub wait: WaitMode,
+    /// Whether its wake-up latency is measured against a schedule of its own (not for the
+    /// state tick, whose wake-up latency is 0 by definition).
+    pub has_schedule: bool,
+    /// Wake-up, compute, slack, sample age, end to end, over all slices.
+    pub rows: Vec<Row>,
+    /// Controller cycles, all slices.
+    pub cycles: u64,
+    /// Releases and the states they used, after each slice's start-up.
+    pub states: StateCounts,
+    /// What the phase lock did.
+    pub lock: Option<LockSummary>,
+    /// The controller's loop thread over the measured stretches (`/proc`).
+    pub controller_thread: Option<ThreadDelta>,
+    /// Its share of a CPU [%]: the CPU cost of the mode.
+    pub controller_cpu_percent: Option<f64>,
+    /// The plant's loop thread over the same stretches.
+    pub plant_thread: Option<ThreadDelta>,
+    /// Its share of a CPU [%].
+    pub plant_cpu_percent: Option<f64>,
+    /// The controller's threads as `/proc` showed them in the first slice.
+    pub controller_threads: Vec<ThreadInfo>,
+    /// The plant's threads.
+    pub plant_threads: Vec<ThreadInfo>,
+    /// SCHED_FIFO priority the controller loop obtained.
+    pub priority_obtained: Option<i32>,
+    /// Steal during this mode's runs [% of CPU time].
+    pub steal_percent: Option<f64>,
+    /// Loop wake-up p99.9 / cyclictest p99.9 over the whole part (target <= 1.5).
+    pub wake_p999_over_cyclictest_p999: Option<f64>,
+    /// The same ratio per slice: median, min, max over the slices where both ran.
+    pub wake_p999_over_cyclictest_p999_per_slice: Option<Spread>,
+    /// Slices this mode ran in.
+    pub slices_run: usize,
+    /// Failed slices, cut slices.
+    pub notes: Vec<String>,
+    /// Why no slice of it has figures.
+    pub error: Option<String>,
+}
+
+impl LoopPart {
+    /// A mode over its slices' figures (`slices` may be empty: then `error` or `skipped`
+    /// says why).
+    pub fn new(mode: LoopMode, slices: &[LoopFigures], steal_percent: Option<f64>) -> LoopPart {
+        let mut thread: Option<ThreadDelta> = None;
+        let mut plant: Option<ThreadDelta> = None;
+        let mut states = StateCounts::default();
+        for f in slices {
+            states.add(&f.states);
+            if let Some(d) = &f.controller_thread {
+                thread.get_or_insert_with(ThreadDelta::default).add(d);
+            }
+            if let Some(d) = &f.plant_thread {
+                plant.get_or_insert_with(ThreadDelta::default).add(d);
+            }
+        }
+        let locks: Vec<&LockReport> = slices.iter().filter_map(|f| f.lock.as_ref()).collect();
+        let first = slices.first();
+        LoopPart {
+            mode: mode.name(),
+            tick: mode.tick,
+            wait: mode.wait,
+            has_schedule: mode.has_schedule(),
+            rows: if slices.is_empty() {
+                Vec::new()
+            } else {
+                Row::from_loop_slices(slices, steal_percent)
+            },
+            cycles: slices.iter().map(|f| f.cycles).sum(),
+            states,
+            lock: LockSummary::of(&locks),
+            controller_cpu_percent: thread.and_then(|t| t.cpu_percent()),
+            controller_thread: thread,
+            plant_cpu_percent: plant.and_then(|t| t.cpu_percent()),
+            plant_thread: plant,
+            controller_threads: first
+                .map(|f| f.controller_threads.clone())
+                .unwrap_or_default(),
+            plant_threads: first.map(|f| f.plant_threads.clone()).unwrap_or_default(),
+            priority_obtained: slices.iter().find_map(|f| f.priority_obtained),
+            steal_percent,
+            wake_p999_over_cyclictest_p999: None,
+            wake_p999_over_cyclictest_p999_per_slice: None,
+            slices_run: slices.len(),
+            notes: Vec::new(),
+            error: None,
+        }
+    }
+
+    /// The row with `key`, if measured.
+    pub fn figures(&self, key: &str) -> Option<FiguresNs> {
+        self.rows
+            .iter()
+            .find(|r| r.key == key)
+            .and_then(|r| r.figures)
+    }
+
+    /// Deadline misses over all slices.
+    pub fn misses(&self) -> Option<u64> {
+        self.rows
+            .iter()
+            .find(|r| r.key == "loop_wake_latency")
+            .and_then(|r| r.misses)
     }
 }
 
@@ -340,7 +547,7 @@ fn ratio(a: Option<u64>, b: Option<u64>) -> Option<f64> {
     }
 }
 
-/// The ratios the targets are judged on (`None` where a side was not measured).
+/// The transport ratios the targets are judged on (`None` where a side was not measured).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct Ratios {
     /// UDS RTT p99 / iceoryx2 event RTT p99 (target >= 3).
@@ -351,33 +558,68 @@ pub struct Ratios {
     pub uds_p99_over_iceoryx2_busy_p99: Option<f64>,
     /// UDP RTT p99 / iceoryx2 busy-poll RTT p99.
     pub udp_p99_over_iceoryx2_busy_p99: Option<f64>,
-    /// Loop wake-up p99.9 / cyclictest p99.9 over the whole part (target <= 1.5).
-    pub loop_wake_p999_over_cyclictest_p999: Option<f64>,
-    /// The same ratio per slice: median, min, max over the slices where both ran.
-    pub loop_wake_p999_over_cyclictest_p999_per_slice: Option<Spread>,
 }
 
 impl Ratios {
-    /// The ratios from a part's rows and slices.
-    pub fn from_part(rows: &[Row], slices: &[SliceReport]) -> Ratios {
+    /// The ratios from a part's rows.
+    pub fn from_part(rows: &[Row]) -> Ratios {
         let fig = |key: &str| rows.iter().find(|r| r.key == key).and_then(|r| r.figures);
         let p99 = |key: &str| fig(key).map(|f| f.p99_ns);
-        let p999 = |key: &str| fig(key).map(|f| f.p999_ns);
-        let per_slice: Vec<f64> = slices
-            .iter()
-            .filter_map(|s| s.loop_wake_p999_over_cyclictest_p999)
-            .collect();
         Ratios {
             uds_p99_over_iceoryx2_event_p99: ratio(p99("uds_rtt"), p99("iceoryx2_event_rtt")),
             udp_p99_over_iceoryx2_event_p99: ratio(p99("udp_rtt"), p99("iceoryx2_event_rtt")),
             uds_p99_over_iceoryx2_busy_p99: ratio(p99("uds_rtt"), p99("iceoryx2_busy_rtt")),
             udp_p99_over_iceoryx2_busy_p99: ratio(p99("udp_rtt"), p99("iceoryx2_busy_rtt")),
-            loop_wake_p999_over_cyclictest_p999: ratio(
-                p999("loop_wake_latency"),
-                p999("cyclictest"),
-            ),
-            loop_wake_p999_over_cyclictest_p999_per_slice: Spread::of(&per_slice),
         }
+    }
+}
+
+/// A phase-locked mode against the state tick and the free timer, in one run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LockedComparison {
+    /// The locked mode.
+    pub mode: String,
+    /// End to end p50, locked / state (target <= 1.3).
+    pub e2e_p50_over_state: Option<f64>,
+    /// End to end p99, locked / state (target <= 1.3).
+    pub e2e_p99_over_state: Option<f64>,
+    /// End to end p50, locked / timer (target about 0.1).
+    pub e2e_p50_over_timer: Option<f64>,
+    /// End to end p99, locked / timer.
+    pub e2e_p99_over_timer: Option<f64>,
+    /// Sample age p99.9 [ns] (target: below one period).
+    pub sample_age_p999_ns: Option<u64>,
+}
+
+impl LockedComparison {
+    /// Each locked mode of `loops` against the sleeping state tick and the sleeping timer.
+    pub fn all(loops: &[LoopPart]) -> Vec<LockedComparison> {
+        let find = |tick: Tick| {
+            loops
+                .iter()
+                .find(|l| l.tick == tick && l.wait == WaitMode::Sleep)
+                .or_else(|| loops.iter().find(|l| l.tick == tick))
+        };
+        let (state, timer) = (find(Tick::State), find(Tick::Timer));
+        let e2e = |l: Option<&LoopPart>, f: fn(&FiguresNs) -> u64| {
+            l.and_then(|l| l.figures("end_to_end")).map(|x| f(&x))
+        };
+        loops
+            .iter()
+            .filter(|l| l.tick == Tick::Locked && !l.rows.is_empty())
+            .map(|l| {
+                let p50 = e2e(Some(l), |f| f.p50_ns);
+                let p99 = e2e(Some(l), |f| f.p99_ns);
+                LockedComparison {
+                    mode: l.mode.clone(),
+                    e2e_p50_over_state: ratio(p50, e2e(state, |f| f.p50_ns)),
+                    e2e_p99_over_state: ratio(p99, e2e(state, |f| f.p99_ns)),
+                    e2e_p50_over_timer: ratio(p50, e2e(timer, |f| f.p50_ns)),
+                    e2e_p99_over_timer: ratio(p99, e2e(timer, |f| f.p99_ns)),
+                    sample_age_p999_ns: l.figures("loop_sample_age").map(|f| f.p999_ns),
+                }
+            })
+            .collect()
     }
 }
 
@@ -390,20 +632,24 @@ pub struct PartReport {
     pub under_load: bool,
     /// The stress-ng command line, under load.
     pub stress_command: Option<String>,
-    /// The series over the whole part.
+    /// cyclictest and the transports over the whole part.
     pub rows: Vec<Row>,
-    /// cyclictest and the loop, slice by slice.
+    /// The real loop, one entry per mode, over the whole part.
+    pub loops: Vec<LoopPart>,
+    /// The locked modes against the state tick and the free timer.
+    pub locked_comparisons: Vec<LockedComparison>,
+    /// The CPUs of the controller loop (and cyclictest) and of the plant loop.
+    pub loop_cpus: (Option<usize>, Option<usize>),
+    /// cyclictest and the loop's modes, slice by slice.
     pub slices: Vec<SliceReport>,
     /// Steal per sub-part (`cyclictest`, `loop`, each transport's row key) [% of CPU time].
     pub steal_percent: BTreeMap<String, f64>,
     /// Steal over the whole part [%].
     pub steal_percent_whole: Option<f64>,
-    /// The targeted ratios.
+    /// The targeted transport ratios.
     pub ratios: Ratios,
     /// Priorities asked for and obtained.
     pub priority: PriorityObtained,
-    /// Controller cycles of the loop, all slices.
-    pub loop_cycles: Option<u64>,
     /// Warnings (missing rights, killed helpers, failed slices).
     pub notes: Vec<String>,
     /// Why the part did not run at all.
@@ -418,12 +664,14 @@ impl PartReport {
             under_load: stress_command.is_some(),
             stress_command,
             rows: Vec::new(),
+            loops: Vec::new(),
+            locked_comparisons: Vec::new(),
+            loop_cpus: (None, None),
             slices: Vec::new(),
             steal_percent: BTreeMap::new(),
             steal_percent_whole: None,
             ratios: Ratios::default(),
             priority: PriorityObtained::default(),
-            loop_cycles: None,
             notes: Vec::new(),
             error: None,
         }
@@ -445,12 +693,42 @@ impl PartReport {
         }
     }
 
-    /// Computes the ratios once all rows and slices are in.
+    /// Computes the ratios once all rows, modes and slices are in.
     pub fn finish(&mut self) {
+        let modes: Vec<LoopMode> = self
+            .loops
+            .iter()
+            .map(|l| LoopMode::new(l.tick, l.wait))
+            .collect();
         for s in &mut self.slices {
-            s.finish();
+            s.finish(&modes);
         }
-        self.ratios = Ratios::from_part(&self.rows, &self.slices);
+        let cyc = self
+            .rows
+            .iter()
+            .find(|r| r.key == "cyclictest")
+            .and_then(|r| r.figures)
+            .map(|f| f.p999_ns);
+        for l in &mut self.loops {
+            if !l.has_schedule {
+                continue;
+            }
+            l.wake_p999_over_cyclictest_p999 =
+                ratio(l.figures("loop_wake_latency").map(|f| f.p999_ns), cyc);
+            let per: Vec<f64> = self
+                .slices
+                .iter()
+                .filter_map(|s| s.loop_of(&l.mode)?.wake_p999_over_cyclictest_p999)
+                .collect();
+            l.wake_p999_over_cyclictest_p999_per_slice = Spread::of(&per);
+        }
+        self.ratios = Ratios::from_part(&self.rows);
+        self.locked_comparisons = LockedComparison::all(&self.loops);
+    }
+
+    /// The mode named `mode`.
+    pub fn loop_part(&self, mode: &str) -> Option<&LoopPart> {
+        self.loops.iter().find(|l| l.mode == mode)
     }
 
     /// Largest steal of any sub-part or the whole part [%].
@@ -480,8 +758,8 @@ pub struct BenchReport {
     pub interval_us: u64,
     /// cyclictest histogram bucket width [us]: its percentiles are exact to this.
     pub cyclictest_resolution_us: u64,
-    /// Tick of the real loop.
-    pub tick: Tick,
+    /// The loop's modes, in the order each slice starts them with (each slice rotates it).
+    pub modes: Vec<String>,
     /// SCHED_FIFO priority asked for.
     pub priority_requested: i32,
     /// Whether `/dev/cpu_dma_latency` was held at 0 us during the whole run (as cyclictest
@@ -552,7 +830,7 @@ impl BenchReport {
             slice_s,
             interval_us: INTERVAL_US,
             cyclictest_resolution_us: 1,
-            tick: args.tick,
+            modes: args.modes().iter().map(LoopMode::name).collect(),
             priority_requested: args.priority,
             cpu_dma_latency_zero: dma_latency.is_ok(),
             machine,
@@ -573,28 +851,24 @@ impl BenchReport {
             if let Some(e) = &part.error {
                 out.push(format!("{}: {}", part.name, table::first_line(e, 200)));
             }
-            let mut seen_loop_error = false;
             for row in &part.rows {
                 if let Some(e) = &row.error {
-                    // The loop's five rows share one error: name it once.
-                    if row.key.starts_with("loop_") || row.key == "end_to_end" {
-                        if seen_loop_error {
-                            continue;
-                        }
-                        seen_loop_error = true;
-                        out.push(format!(
-                            "{}/real loop: {}",
-                            part.name,
-                            table::first_line(e, 200)
-                        ));
-                    } else {
-                        out.push(format!(
-                            "{}/{}: {}",
-                            part.name,
-                            row.label,
-                            table::first_line(e, 200)
-                        ));
-                    }
+                    out.push(format!(
+                        "{}/{}: {}",
+                        part.name,
+                        row.label,
+                        table::first_line(e, 200)
+                    ));
+                }
+            }
+            for l in &part.loops {
+                if let Some(e) = &l.error {
+                    out.push(format!(
+                        "{}/real loop {}: {}",
+                        part.name,
+                        l.mode,
+                        table::first_line(e, 200)
+                    ));
                 }
             }
         }
@@ -618,50 +892,59 @@ pub(crate) mod tests {
         }
     }
 
-    /// A part of two slices: cyclictest p99.9 2000 us in both; the loop's wake-up p99.9
-    /// 2400 us in the first and 1000 us in the second.
+    fn wire(p50_us: u64, p99_us: u64, p999_us: u64) -> Figures {
+        Figures {
+            count: 5_000,
+            ..figures(p50_us, p99_us, p999_us).into()
+        }
+    }
+
+    /// One slice of one mode: wake-up p99.9 and end to end p50/p99/p99.9 [us].
+    pub fn slice_figures(wake_p999_us: u64, e2e_us: [u64; 3], age_p999_us: u64) -> LoopFigures {
+        LoopFigures {
+            wake_latency: wire(20, 80, wake_p999_us),
+            compute: wire(15, 30, 45),
+            end_to_end: wire(e2e_us[0], e2e_us[1], e2e_us[2]),
+            sample_age: wire(60, 150, age_p999_us),
+            deadline_misses: 1,
+            max_consecutive_misses: 1,
+            cycles: 5_000,
+            states: StateCounts {
+                releases: 4_800,
+                repeated: 3,
+                unanswered: 2,
+                rows_dropped: 0,
+            },
+            controller_thread: Some(ThreadDelta {
+                wall_s: 4.0,
+                cpu_s: 0.2,
+                minor_faults: 0,
+                major_faults: 0,
+                voluntary_switches: 4_000,
+                involuntary_switches: 8,
+                cycles: 4_000,
+            }),
+            ..LoopFigures::default()
+        }
+    }
+
+    pub const STATE: LoopMode = LoopMode::new(Tick::State, WaitMode::Sleep);
+    pub const TIMER: LoopMode = LoopMode::new(Tick::Timer, WaitMode::Sleep);
+    pub const LOCKED: LoopMode = LoopMode::new(Tick::Locked, WaitMode::Sleep);
+
+    /// A part of two slices: cyclictest p99.9 2000 us in both; the state tick (end to end
+    /// p50 100 us, p99 200 us), the free timer (600 / 950 us) and the locked timer (120 /
+    /// 230 us, sample age p99.9 300 us; wake-up p99.9 2400 us in the first slice and 1000 us
+    /// in the second).
     pub fn sample_part() -> PartReport {
         let mut part = PartReport::new("no load", None);
+        part.loop_cpus = (Some(1), Some(0));
         let mut cyc = Row::empty("cyclictest", "cyclictest");
         cyc.figures = Some(figures(100, 800, 2000));
         cyc.misses = Some(3);
         cyc.steal_percent = Some(18.25);
         cyc.dist = Dist::Buckets(vec![(100_500, 9_000), (800_500, 990), (2_000_500, 10)]);
         part.rows.push(cyc);
-        let slice = |p999_ns: u64| LoopFigures {
-            wake_latency: Figures {
-                count: 5_000,
-                min_ns: 1,
-                p50_ns: 1,
-                p99_ns: 1,
-                p999_ns,
-                max_ns: 3_000_000,
-            },
-            compute: Figures {
-                count: 5_000,
-                min_ns: 2_000,
-                p50_ns: 15_000,
-                p99_ns: 30_000,
-                p999_ns: 45_000,
-                max_ns: 120_000,
-            },
-            end_to_end: Figures {
-                count: 5_000,
-                min_ns: 500_000,
-                p50_ns: 680_000,
-                p99_ns: 720_000,
-                p999_ns: 820_000,
-                max_ns: 970_000,
-            },
-            deadline_misses: 1,
-            max_consecutive_misses: 1,
-            cycles: 5_000,
-            ..LoopFigures::default()
-        };
-        part.rows.extend(Row::from_loop_slices(
-            &[slice(2_400_000), slice(1_000_000)],
-            Some(10.0),
-        ));
         for (t, p99) in [
             (Transport::IoxEvent, 100),
             (Transport::IoxBusy, 4),
@@ -673,14 +956,39 @@ pub(crate) mod tests {
             row.misses = Some(0);
             part.rows.push(row);
         }
-        for (i, loop_p999) in [2_400_000, 1_000_000].into_iter().enumerate() {
+        let per_mode: [(LoopMode, [LoopFigures; 2]); 3] = [
+            (
+                STATE,
+                [
+                    slice_figures(0, [100, 200, 300], 400),
+                    slice_figures(0, [100, 200, 300], 400),
+                ],
+            ),
+            (
+                TIMER,
+                [
+                    slice_figures(1_500, [600, 950, 990], 1_900),
+                    slice_figures(1_500, [600, 950, 990], 1_900),
+                ],
+            ),
+            (
+                LOCKED,
+                [
+                    slice_figures(2_400, [120, 230, 400], 300),
+                    slice_figures(1_000, [120, 230, 400], 300),
+                ],
+            ),
+        ];
+        for i in 0..2 {
             let mut s = SliceReport::new(i, 5);
             s.cyclictest = Some(figures(100, 800, 2000));
-            s.loop_wake_latency = Some(FiguresNs {
-                p999_ns: loop_p999,
-                ..figures(1, 1, 1)
-            });
+            for (mode, figs) in &per_mode {
+                s.add_loop(*mode, &figs[i]);
+            }
             part.slices.push(s);
+        }
+        for (mode, figs) in &per_mode {
+            part.loops.push(LoopPart::new(*mode, figs, Some(10.0)));
         }
         part.steal_percent_whole = Some(12.0);
         part.finish();
@@ -709,7 +1017,8 @@ pub(crate) mod tests {
             duration: 10,
             slices: Some(2),
             load: false,
-            tick: Tick::Timer,
+            modes: Vec::new(),
+            tick: None,
             out: PathBuf::from("out/bench"),
             priority: 80,
             skip_loop: false,
@@ -722,21 +1031,47 @@ pub(crate) mod tests {
 
     #[test]
     fn ratios_follow_the_targets_whole_part_and_per_slice() {
-        let r = sample_part().ratios;
+        let part = sample_part();
+        let r = part.ratios;
         assert_eq!(r.uds_p99_over_iceoryx2_event_p99, Some(4.0));
         assert_eq!(r.udp_p99_over_iceoryx2_event_p99, Some(2.0));
         assert_eq!(r.uds_p99_over_iceoryx2_busy_p99, Some(100.0));
-        let s = r.loop_wake_p999_over_cyclictest_p999_per_slice.unwrap();
+        let locked = part.loop_part("locked").unwrap();
+        let s = locked.wake_p999_over_cyclictest_p999_per_slice.unwrap();
         assert_eq!((s.n, s.min, s.max, s.median), (2, 0.5, 1.2, 0.85));
         // The whole-part ratio uses the pooled loop figures: between the two slices' ratios.
-        let whole = r.loop_wake_p999_over_cyclictest_p999.unwrap();
+        let whole = locked.wake_p999_over_cyclictest_p999.unwrap();
         assert!((0.5..=1.2).contains(&whole), "{whole}");
+        // The state tick has no schedule: no wake-up ratio.
+        let state = part.loop_part("state").unwrap();
+        assert_eq!(state.wake_p999_over_cyclictest_p999_per_slice, None);
+        assert!(
+            part.slices[0]
+                .loop_of("state")
+                .unwrap()
+                .wake_p999_over_cyclictest_p999
+                .is_none()
+        );
+    }
+
+    #[test]
+    fn locked_modes_are_compared_with_the_state_tick_and_the_free_timer() {
+        let part = sample_part();
+        let [c] = part.locked_comparisons.as_slice() else {
+            panic!("{:?}", part.locked_comparisons)
+        };
+        assert_eq!(c.mode, "locked");
+        assert_eq!(c.e2e_p50_over_state, Some(1.2));
+        assert_eq!(c.e2e_p99_over_state, Some(1.15));
+        assert_eq!(c.e2e_p50_over_timer, Some(0.2));
+        assert_eq!(c.sample_age_p999_ns, Some(300_000));
     }
 
     #[test]
     fn loop_rows_add_misses_over_slices_and_say_how_they_were_pooled() {
         let part = sample_part();
-        let wake = part
+        let lp = part.loop_part("locked").unwrap();
+        let wake = lp
             .rows
             .iter()
             .find(|r| r.key == "loop_wake_latency")
@@ -750,5 +1085,38 @@ pub(crate) mod tests {
                 .unwrap()
                 .contains("pooled from 2 slices")
         );
+        // Counts and /proc deltas add up over the slices; the CPU share is of the sums.
+        assert_eq!(
+            (lp.cycles, lp.states.repeated, lp.states.unanswered),
+            (10_000, 6, 4)
+        );
+        assert_eq!(lp.controller_thread.unwrap().involuntary_switches, 16);
+        assert!((lp.controller_cpu_percent.unwrap() - 5.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn lock_reports_of_the_slices_add_up() {
+        let r = |releases, locked, first: Option<u64>, ppm| LockReport {
+            releases,
+            locked_releases: locked,
+            first_lock_after_releases: first,
+            late_waited: 5,
+            plant_offset_ppm: ppm,
+            abs_error_ns: [locked, 1, 10_000, 40_000, 60_000, 90_000],
+            ..LockReport::default()
+        };
+        let a = r(5_000, 4_960, Some(40), 99.0);
+        let b = r(5_000, 0, None, 0.0);
+        let s = LockSummary::of(&[&a, &b]).unwrap();
+        assert_eq!(
+            (s.releases, s.locked_releases, s.late_waited),
+            (10_000, 4_960, 10)
+        );
+        assert_eq!((s.slices_locked, s.slices), (1, 2));
+        assert!((s.locked_percent - 49.6).abs() < 1e-9);
+        // Only slices that locked estimate the plant's clock.
+        assert_eq!(s.plant_offset_ppm.unwrap().median, 99.0);
+        assert_eq!(s.abs_error_p99_ns_max, 40_000);
+        assert!(LockSummary::of(&[]).is_none());
     }
 }

@@ -1,8 +1,9 @@
-//! `latency.png` of one part: percentile curves on a log latency axis, in two panels.
+//! `latency.png` of one part: percentile curves on a log latency axis, in three panels.
 //!
-//! - above, the loop beside the OS floor: cyclictest, the loop's wake-up latency, compute and
-//!   end to end, each as a curve; the p99.9 of every slice as markers (cyclictest and the
-//!   loop's wake-up), so a tail that is the loop's own stands apart from the host's noise;
+//! - above, the wake-up latency of each loop mode with a schedule of its own beside the OS
+//!   floor (cyclictest); the p99.9 of every slice as markers (cyclictest and the first
+//!   sleeping mode), so a tail that is the loop's own stands apart from the host's noise;
+//! - in the middle, end to end of each mode (state tick, free timer, phase-locked timer);
 //! - below, the transport alone: the four round trips.
 //!
 //! Each panel's legend has its own column to the right of the data, never over it.
@@ -13,7 +14,9 @@ use anyhow::anyhow;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use super::{PartReport, Row};
+use tdyn_rt::WaitMode;
+
+use super::{FiguresNs, PartReport, Row};
 use crate::dist::{Dist, percentile_curve};
 use tdyn_protocol::Figures;
 
@@ -58,7 +61,51 @@ fn plot_err<E: std::fmt::Display>(e: E) -> anyhow::Error {
 /// A series ready to draw.
 struct Curve<'a> {
     row: &'a Row,
+    label: String,
+    color: RGBColor,
     points: Vec<(f64, f64)>,
+}
+
+/// Line colour of each loop mode, by its place in the run's list of modes.
+pub fn mode_color(i: usize) -> RGBColor {
+    const PALETTE: [RGBColor; 6] = [
+        RGBColor(140, 40, 170),
+        RGBColor(230, 130, 0),
+        RGBColor(220, 20, 20),
+        RGBColor(20, 60, 220),
+        RGBColor(0, 150, 70),
+        RGBColor(120, 120, 120),
+    ];
+    PALETTE[i % PALETTE.len()]
+}
+
+fn curve<'a>(row: &'a Row, label: String, color: RGBColor) -> Option<Curve<'a>> {
+    let f: Figures = row.figures?.into();
+    let points = percentile_curve(&row.dist, &f);
+    (!points.is_empty()).then_some(Curve {
+        row,
+        label,
+        color,
+        points,
+    })
+}
+
+/// Each loop mode's row `key` as a curve (modes without a schedule left out for the
+/// wake-up latency).
+fn mode_curves<'a>(part: &'a PartReport, key: &str) -> Vec<Curve<'a>> {
+    part.loops
+        .iter()
+        .enumerate()
+        .filter(|(_, l)| key != "loop_wake_latency" || l.has_schedule)
+        .filter_map(|(i, l)| {
+            let row = l.rows.iter().find(|r| r.key == key)?;
+            curve(
+                row,
+                format!("{} {}", l.mode, row.label.trim_start_matches("loop ")),
+                mode_color(i),
+            )
+        })
+        .collect()
 }
 
 /// One legend entry: a line sample or a marker, and up to two lines of text.
@@ -72,11 +119,7 @@ enum Swatch {
 fn curves<'a>(part: &'a PartReport, keys: &[&str]) -> Vec<Curve<'a>> {
     keys.iter()
         .filter_map(|k| part.rows.iter().find(|r| r.key == *k))
-        .filter_map(|row| {
-            let f: Figures = row.figures?.into();
-            let points = percentile_curve(&row.dist, &f);
-            (!points.is_empty()).then_some(Curve { row, points })
-        })
+        .filter_map(|row| curve(row, row.label.to_string(), series_color(row.key)))
         .collect()
 }
 
@@ -97,13 +140,13 @@ fn us_label(x: &f64) -> String {
     }
 }
 
-/// Draws one panel: `curves` (and `slice_marks`: (key, p99.9 [us]) per slice) on the left,
-/// the legend in its own column on the right.
+/// Draws one panel: `curves` (and `slice_marks`: (label, colour, p99.9 [us]) per slice, the
+/// first cyclictest's) on the left, the legend in its own column on the right.
 fn panel(
     area: &DrawingArea<BitMapBackend, Shift>,
     title: &str,
     curves: &[Curve],
-    slice_marks: &[(&str, Vec<f64>)],
+    slice_marks: &[(String, RGBColor, Vec<f64>)],
 ) -> anyhow::Result<()> {
     let (chart_area, legend_area) = area.split_horizontally(area.dim_in_pixel().0 as i32 - 330);
     if curves.is_empty() {
@@ -150,7 +193,7 @@ fn panel(
         .map_err(plot_err)?;
     let mut legend: Vec<(Swatch, String, Option<String>)> = Vec::new();
     for c in curves {
-        let color = series_color(c.row.key);
+        let color = c.color;
         chart
             .draw_series(LineSeries::new(
                 c.points.iter().copied(),
@@ -165,14 +208,14 @@ fn panel(
             Dist::Percentiles(_) => Some("curve through min/p50/p99/p99.9/max".to_string()),
             _ => None,
         };
-        legend.push((Swatch::Line(color), c.row.label.to_string(), note));
+        legend.push((Swatch::Line(color), c.label.clone(), note));
     }
-    for (key, marks) in slice_marks {
+    for (i, (label, color, marks)) in slice_marks.iter().enumerate() {
         if marks.is_empty() {
             continue;
         }
-        let color = series_color(key);
-        let is_cyclictest = *key == "cyclictest";
+        let color = *color;
+        let is_cyclictest = i == 0;
         // Just below the p99.9 line (3 nines) for cyclictest, just above for the loop, so
         // that equal values stay visible.
         let y = if is_cyclictest { 2.9 } else { 3.1 };
@@ -185,11 +228,7 @@ fn panel(
                         .map(|&p| Cross::new(p, 5, color.stroke_width(2))),
                 )
                 .map_err(plot_err)?;
-            legend.push((
-                Swatch::Cross(color),
-                "cyclictest p99.9 of each slice".into(),
-                None,
-            ));
+            legend.push((Swatch::Cross(color), label.clone(), None));
         } else {
             chart
                 .draw_series(
@@ -198,11 +237,7 @@ fn panel(
                         .map(|&p| TriangleMarker::new(p, 6, color.filled())),
                 )
                 .map_err(plot_err)?;
-            legend.push((
-                Swatch::Triangle(color),
-                "loop wake-up p99.9 of each slice".into(),
-                None,
-            ));
+            legend.push((Swatch::Triangle(color), label.clone(), None));
         }
     }
     draw_legend(&legend_area, &legend)
@@ -249,47 +284,63 @@ fn draw_legend(
 /// Draws the latency PNG of one part.
 pub fn plot(part: &PartReport, path: &Path) -> anyhow::Result<()> {
     register_font()?;
-    if !part
-        .rows
-        .iter()
-        .any(|r| r.figures.is_some_and(|f| f.count > 0))
-    {
+    let measured = |r: &Row| r.figures.is_some_and(|f| f.count > 0);
+    if !part.rows.iter().any(measured) && !part.loops.iter().any(|l| l.rows.iter().any(measured)) {
         anyhow::bail!("no series measured in {}", part.name);
     }
-    let root = BitMapBackend::new(path, (1200, 1000)).into_drawing_area();
+    let root = BitMapBackend::new(path, (1200, 1400)).into_drawing_area();
     root.fill(&WHITE).map_err(plot_err)?;
     let title = format!("tdyn bench latency, {}", part.name);
     let root = root.titled(&title, ("sans-serif", 24)).map_err(plot_err)?;
-    let (upper, lower) = root.split_vertically(490);
+    let (upper, rest) = root.split_vertically(460);
+    let (middle, lower) = rest.split_vertically(460);
 
-    let loop_curves = curves(
-        part,
-        &[
-            "cyclictest",
-            "loop_wake_latency",
-            "loop_compute",
-            "end_to_end",
-        ],
-    );
-    let marks = |f: fn(&super::SliceReport) -> Option<super::FiguresNs>| -> Vec<f64> {
-        if part.slices.len() < 2 {
-            return Vec::new();
-        }
-        part.slices
-            .iter()
-            .filter_map(f)
-            .map(|x| x.p999_ns as f64 / 1000.0)
-            .collect()
-    };
-    let slice_marks = [
-        ("cyclictest", marks(|s| s.cyclictest)),
-        ("loop_wake_latency", marks(|s| s.loop_wake_latency)),
-    ];
+    let mut wake = curves(part, &["cyclictest"]);
+    wake.extend(mode_curves(part, "loop_wake_latency"));
+    let p999 = |f: Option<FiguresNs>| f.map(|x| x.p999_ns as f64 / 1000.0);
+    let many = part.slices.len() >= 2;
+    let mut slice_marks = vec![(
+        "cyclictest p99.9 of each slice".to_string(),
+        series_color("cyclictest"),
+        if many {
+            part.slices
+                .iter()
+                .filter_map(|s| p999(s.cyclictest))
+                .collect()
+        } else {
+            Vec::new()
+        },
+    )];
+    if let Some((i, lp)) = part
+        .loops
+        .iter()
+        .enumerate()
+        .find(|(_, l)| l.has_schedule && l.wait == WaitMode::Sleep)
+    {
+        slice_marks.push((
+            format!("{} wake-up p99.9 of each slice", lp.mode),
+            mode_color(i),
+            if many {
+                part.slices
+                    .iter()
+                    .filter_map(|s| p999(s.loop_of(&lp.mode).map(|l| l.wake_latency)))
+                    .collect()
+            } else {
+                Vec::new()
+            },
+        ));
+    }
     panel(
         &upper,
-        "the loop beside the OS floor (cyclictest)",
-        &loop_curves,
+        "wake-up latency of the loop's modes beside the OS floor (cyclictest)",
+        &wake,
         &slice_marks,
+    )?;
+    panel(
+        &middle,
+        "end to end (plant stamp of a state to the plant holding its answer)",
+        &mode_curves(part, "end_to_end"),
+        &[],
     )?;
     let transport_curves = curves(
         part,
@@ -323,27 +374,16 @@ mod tests {
         let part = sample_part();
         plot(&part, &path).unwrap();
         assert!(std::fs::metadata(&path).unwrap().len() > 1000);
-        // The loop's series are curves (through their percentiles), like cyclictest's.
-        let drawn = curves(
-            &part,
-            &[
-                "cyclictest",
-                "loop_wake_latency",
-                "loop_compute",
-                "end_to_end",
-            ],
-        );
-        let keys: Vec<&str> = drawn.iter().map(|c| c.row.key).collect();
-        assert_eq!(
-            keys,
-            [
-                "cyclictest",
-                "loop_wake_latency",
-                "loop_compute",
-                "end_to_end"
-            ]
-        );
-        assert!(drawn.iter().all(|c| c.points.len() >= 3));
+        // The loop's series are curves (through their percentiles), like cyclictest's; the
+        // state tick has no wake-up curve (no schedule of its own).
+        let wake: Vec<String> = mode_curves(&part, "loop_wake_latency")
+            .into_iter()
+            .map(|c| c.label)
+            .collect();
+        assert_eq!(wake, ["timer wake-up latency", "locked wake-up latency"]);
+        let e2e = mode_curves(&part, "end_to_end");
+        assert_eq!(e2e.len(), 3);
+        assert!(e2e.iter().all(|c| c.points.len() >= 3));
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

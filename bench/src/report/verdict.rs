@@ -1,7 +1,13 @@
-//! The targets, judged: how close the loop's wake-up tail stays to the OS floor, how much
-//! faster iceoryx2 is than sockets, deadline misses; the host warning; the verdict.
+//! The targets, judged: how close the loop's wake-up tail stays to the OS floor, how the
+//! phase-locked timer's end to end compares with the state tick's and the free timer's, what
+//! the spinning tails buy and cost, how much faster iceoryx2 is than sockets, deadline
+//! misses; the host warning; the verdict.
 
-use super::{PartReport, Ratios};
+use tdyn_rt::WaitMode;
+
+use super::table::us;
+use super::{FiguresNs, LoopPart, PartReport, Ratios};
+use crate::INTERVAL_US;
 use crate::machine::MachineFacts;
 
 /// Steal above this share of CPU time [%] makes the run measure the host.
@@ -13,7 +19,15 @@ pub const RTT_RATIO_TARGET: f64 = 3.0;
 /// Target: the loop's wake-up p99.9 within this factor of cyclictest's (the OS floor).
 pub const WAKE_RATIO_TARGET: f64 = 1.5;
 
-/// What the wake-up target reads on one part.
+/// Target: the phase-locked timer's end to end (p50 and p99) within this factor of the
+/// state tick's.
+pub const E2E_LOCKED_OVER_STATE_TARGET: f64 = 1.3;
+
+/// Target: the phase-locked timer's end to end about an order of magnitude below the free
+/// timer's (whose phase against the plant falls anywhere in a period, slice by slice).
+pub const E2E_LOCKED_OVER_TIMER_TARGET: f64 = 0.1;
+
+/// What the wake-up target reads on one mode of the loop.
 #[derive(Debug, Clone, PartialEq)]
 pub struct WakeJudgement {
     /// Whether it is met: on the median over the slices (one slice's tail ratio is noise on
@@ -23,18 +37,21 @@ pub struct WakeJudgement {
     pub text: String,
 }
 
-/// Judges the wake-up target of `part`; `None` when the loop or cyclictest was not measured.
-pub fn wake_judgement(part: &PartReport) -> Option<WakeJudgement> {
-    let r = &part.ratios;
-    let whole = r.loop_wake_p999_over_cyclictest_p999;
-    let spread = r.loop_wake_p999_over_cyclictest_p999_per_slice;
+/// Judges the wake-up target of mode `lp` of `part`; `None` when it or cyclictest was not
+/// measured, or the mode has no schedule of its own (the state tick).
+pub fn wake_judgement(part: &PartReport, lp: &LoopPart) -> Option<WakeJudgement> {
+    if !lp.has_schedule {
+        return None;
+    }
+    let whole = lp.wake_p999_over_cyclictest_p999;
+    let spread = lp.wake_p999_over_cyclictest_p999_per_slice;
     let t = WAKE_RATIO_TARGET;
     match (spread, whole) {
         (Some(s), _) if s.n > 1 => {
             let above = part
                 .slices
                 .iter()
-                .filter_map(|x| x.loop_wake_p999_over_cyclictest_p999)
+                .filter_map(|x| x.loop_of(&lp.mode)?.wake_p999_over_cyclictest_p999)
                 .filter(|&v| v > t)
                 .count();
             let met = s.median <= t;
@@ -72,6 +89,106 @@ pub fn wake_judgement(part: &PartReport) -> Option<WakeJudgement> {
         }),
         _ => None,
     }
+}
+
+/// `"1.12x: met"` / `"1.45x: NOT met"` for `value` against an upper bound `target`.
+fn at_most(value: Option<f64>, target: f64) -> String {
+    match value {
+        Some(v) if v <= target => format!("{v:.2}x: met"),
+        Some(v) => format!("{v:.2}x: NOT met"),
+        None => "not measured".to_string(),
+    }
+}
+
+/// The loop's targets, one `(what it means, judgement)` per line: the wake-up tail near the
+/// floor (modes with a schedule of their own, sleeping), the locked modes against the state
+/// tick and the free timer, their sample age, and what the spinning tails cost.
+pub fn loop_targets(part: &PartReport) -> Vec<(String, String)> {
+    let mut out = Vec::new();
+    for lp in part.loops.iter().filter(|l| l.wait == WaitMode::Sleep) {
+        if let Some(j) = wake_judgement(part, lp) {
+            out.push((
+                format!(
+                    "{}: the loop's wake-up tail stays near the OS floor: p99.9 within {WAKE_RATIO_TARGET}x of cyclictest's",
+                    lp.mode
+                ),
+                j.text,
+            ));
+        }
+    }
+    let period_ns = INTERVAL_US * 1000;
+    for c in &part.locked_comparisons {
+        out.push((
+            format!(
+                "{}: end to end within {E2E_LOCKED_OVER_STATE_TARGET}x of tick = state's, p50 / p99",
+                c.mode
+            ),
+            format!(
+                "{} / {}",
+                at_most(c.e2e_p50_over_state, E2E_LOCKED_OVER_STATE_TARGET),
+                at_most(c.e2e_p99_over_state, E2E_LOCKED_OVER_STATE_TARGET)
+            ),
+        ));
+        out.push((
+            format!(
+                "{}: end to end about an order of magnitude below the free timer's ({E2E_LOCKED_OVER_TIMER_TARGET}x), p50 / p99",
+                c.mode
+            ),
+            format!(
+                "{} / {}",
+                at_most(c.e2e_p50_over_timer, E2E_LOCKED_OVER_TIMER_TARGET),
+                at_most(c.e2e_p99_over_timer, E2E_LOCKED_OVER_TIMER_TARGET)
+            ),
+        ));
+        out.push((
+            format!("{}: sample age p99.9 below one period", c.mode),
+            match c.sample_age_p999_ns {
+                Some(a) if a < period_ns => format!("{:.1} us: met", a as f64 / 1000.0),
+                Some(a) => format!("{:.1} us: NOT met", a as f64 / 1000.0),
+                None => "not measured".to_string(),
+            },
+        ));
+    }
+    let cyc = part
+        .rows
+        .iter()
+        .find(|r| r.key == "cyclictest")
+        .and_then(|r| r.figures);
+    for lp in part
+        .loops
+        .iter()
+        .filter(|l| l.wait != WaitMode::Sleep && l.has_schedule)
+    {
+        let sleeping = part
+            .loops
+            .iter()
+            .find(|l| l.tick == lp.tick && l.wait == WaitMode::Sleep);
+        let wake = |l: &LoopPart| l.figures("loop_wake_latency");
+        let pair = |f: Option<FiguresNs>| {
+            f.map_or("-".to_string(), |f| {
+                format!("{} / {}", us(f.p99_ns), us(f.p999_ns))
+            })
+        };
+        let cpu = |l: Option<&LoopPart>| {
+            l.and_then(|l| l.controller_cpu_percent)
+                .map_or("?".to_string(), |c| format!("{c:.1} %"))
+        };
+        out.push((
+            format!(
+                "{}: wake-up p99 / p99.9 [us] beside sleeping and cyclictest, and the CPU cost of the controller's loop thread",
+                lp.mode
+            ),
+            format!(
+                "{} (sleeping {}, cyclictest {}); CPU {} (sleeping {})",
+                pair(wake(lp)),
+                pair(sleeping.and_then(wake)),
+                pair(cyc),
+                cpu(Some(lp)),
+                cpu(sleeping)
+            ),
+        ));
+    }
+    out
 }
 
 /// The transport targets, one `(what it means, ratio, target)` per line.
@@ -142,13 +259,30 @@ pub fn verdict(parts: &[PartReport], host_warning: Option<&str>, duration_s: u64
         return out.join("; ");
     };
     let r = &part.ratios;
-    out.push(match wake_judgement(part) {
-        Some(j) => format!(
+    let wake: Vec<String> = part
+        .loops
+        .iter()
+        .filter(|l| l.wait == WaitMode::Sleep)
+        .filter_map(|l| Some(format!("{}: {}", l.mode, wake_judgement(part, l)?.text)))
+        .collect();
+    out.push(if wake.is_empty() {
+        "loop wake-up vs cyclictest: not measured".to_string()
+    } else {
+        format!(
             "loop wake-up p99.9 against cyclictest's (target <= {WAKE_RATIO_TARGET}x): {}",
-            j.text
-        ),
-        None => "loop wake-up vs cyclictest: not measured".to_string(),
+            wake.join("; ")
+        )
     });
+    for c in &part.locked_comparisons {
+        out.push(format!(
+            "{} end to end over tick = state's p50 {} p99 {} (target <= {E2E_LOCKED_OVER_STATE_TARGET}x), over the free timer's p50 {} p99 {} (target about {E2E_LOCKED_OVER_TIMER_TARGET}x)",
+            c.mode,
+            at_most(c.e2e_p50_over_state, E2E_LOCKED_OVER_STATE_TARGET),
+            at_most(c.e2e_p99_over_state, E2E_LOCKED_OVER_STATE_TARGET),
+            at_most(c.e2e_p50_over_timer, E2E_LOCKED_OVER_TIMER_TARGET),
+            at_most(c.e2e_p99_over_timer, E2E_LOCKED_OVER_TIMER_TARGET),
+        ));
+    }
     let rtt = match (
         r.uds_p99_over_iceoryx2_event_p99,
         r.udp_p99_over_iceoryx2_event_p99,
@@ -175,29 +309,32 @@ pub fn verdict(parts: &[PartReport], host_warning: Option<&str>, duration_s: u64
             times_lower(udp)
         ));
     }
-    let misses = part
-        .rows
+    let misses: Vec<String> = part
+        .loops
         .iter()
-        .find(|r| r.key == "loop_wake_latency")
-        .and_then(|r| r.misses);
-    // The seconds the loop actually ran (fewer than asked when ctrl-c cut the run short).
-    let loop_s: u64 = part
-        .slices
-        .iter()
-        .filter(|s| s.loop_wake_latency.is_some())
-        .map(|s| s.duration_s)
-        .sum();
-    let duration_s = if part.slices.is_empty() {
-        duration_s
+        .filter_map(|l| {
+            // The seconds the mode actually ran (fewer than asked when ctrl-c cut it short).
+            let s: u64 = part
+                .slices
+                .iter()
+                .filter(|s| s.loop_of(&l.mode).is_some())
+                .map(|s| s.duration_s)
+                .sum();
+            let s = if part.slices.is_empty() {
+                duration_s
+            } else {
+                s
+            };
+            Some(format!("{} {} in {s} s", l.mode, l.misses()?))
+        })
+        .collect();
+    out.push(if misses.is_empty() {
+        "deadline misses: not measured".to_string()
     } else {
-        loop_s
-    };
-    out.push(match misses {
-        Some(0) => format!("0 deadline misses in {duration_s} s without load (target: 0 in 60 s)"),
-        Some(n) => format!(
-            "{n} deadline misses in {duration_s} s without load (target: 0 in 60 s: not met)"
-        ),
-        None => "deadline misses: not measured".to_string(),
+        format!(
+            "deadline misses without load (target: 0 in 60 s): {}",
+            misses.join(", ")
+        )
     });
     out.join("; ")
 }
@@ -219,7 +356,8 @@ mod tests {
     #[test]
     fn wake_target_is_judged_on_the_median_of_the_slices() {
         let part = sample_part();
-        let j = wake_judgement(&part).unwrap();
+        let lp = part.loop_part("locked").unwrap();
+        let j = wake_judgement(&part, lp).unwrap();
         // Slices 1.2x and 0.5x: median 0.85x <= 1.5x.
         assert!(j.met, "{}", j.text);
         assert!(
@@ -229,13 +367,16 @@ mod tests {
             j.text
         );
         assert!(j.text.contains("met in every slice"), "{}", j.text);
+        assert!(wake_judgement(&part, part.loop_part("state").unwrap()).is_none());
 
         let mut bad = sample_part();
         for s in &mut bad.slices {
-            s.loop_wake_latency.as_mut().unwrap().p999_ns = 4_000_000;
+            for l in &mut s.loops {
+                l.wake_latency.p999_ns = 4_000_000;
+            }
         }
         bad.finish();
-        let j = wake_judgement(&bad).unwrap();
+        let j = wake_judgement(&bad, bad.loop_part("locked").unwrap()).unwrap();
         assert!(
             !j.met && j.text.contains("NOT met in any slice"),
             "{}",
@@ -262,7 +403,11 @@ mod tests {
         let v = verdict(&[sample_part()], Some("x"), 10);
         assert!(v.starts_with("host-bound"), "{v}");
         assert!(
-            v.contains("loop wake-up p99.9 against cyclictest's (target <= 1.5x): median"),
+            v.contains("loop wake-up p99.9 against cyclictest's (target <= 1.5x): timer: median"),
+            "{v}"
+        );
+        assert!(
+            v.contains("locked end to end over tick = state's p50 1.20x: met p99 1.15x: met (target <= 1.3x), over the free timer's p50 0.20x: NOT met"),
             "{v}"
         );
         assert!(
@@ -271,6 +416,30 @@ mod tests {
             ),
             "{v}"
         );
-        assert!(v.contains("2 deadline misses in 10 s without load"), "{v}");
+        assert!(
+            v.contains("state 2 in 10 s, timer 2 in 10 s, locked 2 in 10 s"),
+            "{v}"
+        );
+    }
+
+    #[test]
+    fn spinning_tails_are_shown_beside_sleeping_and_cyclictest_with_their_cpu_cost() {
+        let mut part = sample_part();
+        let mut hybrid = part.loop_part("locked").unwrap().clone();
+        hybrid.mode = "locked+hybrid".into();
+        hybrid.wait = WaitMode::Hybrid;
+        hybrid.controller_cpu_percent = Some(11.0);
+        part.loops.push(hybrid);
+        let t = loop_targets(&part);
+        let (what, j) = t
+            .iter()
+            .find(|(w, _)| w.starts_with("locked+hybrid: wake-up"))
+            .unwrap();
+        assert!(what.contains("CPU cost"), "{what}");
+        assert!(
+            j.contains("sleeping") && j.contains("cyclictest 800.0 / 2000.0"),
+            "{j}"
+        );
+        assert!(j.contains("CPU 11.0 % (sleeping 5.0 %)"), "{j}");
     }
 }
