@@ -140,7 +140,10 @@ pub fn scenario_text(duration_s: u64, priority: i32, mode: LoopMode) -> String {
         .expect("the built-in scenario is valid TOML");
     let duration = duration_s.max(1) as f64;
     let table = |doc: &mut toml::Table, key: &str| -> toml::Table {
-        doc.get(key).and_then(|v| v.as_table()).cloned().unwrap_or_default()
+        doc.get(key)
+            .and_then(|v| v.as_table())
+            .cloned()
+            .unwrap_or_default()
     };
     let mut scenario = table(&mut doc, "scenario");
     scenario.insert("duration_s".into(), duration.into());

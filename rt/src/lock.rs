@@ -60,6 +60,10 @@ const OUTLIER_MEMORY: f64 = 32.0;
 /// it took to see the loss.
 const HOLDOVER_MEMORY: f64 = 1024.0;
 
+/// Locked releases after which a lock has settled (ten time constants of the default gains):
+/// from then on its steps measure the plant's rate.
+const SETTLE_RELEASES: u64 = 400;
+
 /// A stamp this many periods or more away from the tick is not a measurement.
 pub const PLAUSIBLE_PERIODS: u64 = 4;
 
@@ -246,6 +250,9 @@ pub struct PhaseLock {
     without: u32,
     outlier_share: f64,
     last_error_ns: i64,
+    locked_step_sum_ns: i64,
+    locked_steps: u64,
+    locked_run: u64,
     report: LockReport,
     errors: LatencyHistogram,
 }
@@ -263,6 +270,9 @@ impl PhaseLock {
             without: 0,
             outlier_share: 0.0,
             last_error_ns: 0,
+            locked_step_sum_ns: 0,
+            locked_steps: 0,
+            locked_run: 0,
             report: LockReport::default(),
             errors: LatencyHistogram::new(),
         }
@@ -343,6 +353,16 @@ impl PhaseLock {
         let slew = self.cfg.slew_ns as f64;
         let step = step.clamp(-slew, slew).round() as i64;
         self.report.max_step_ns = self.report.max_step_ns.max(step.unsigned_abs());
+        if self.state == LockState::Locked {
+            self.locked_run += 1;
+            // The first releases of a lock still remove the error of the acquisition.
+            if self.locked_run > SETTLE_RELEASES {
+                self.locked_step_sum_ns += step;
+                self.locked_steps += 1;
+            }
+        } else {
+            self.locked_run = 0;
+        }
         step
     }
 
@@ -402,12 +422,19 @@ impl PhaseLock {
     }
 
     /// The plant's clock rate relative to the controller's [ppm] (+: the plant is faster),
-    /// as the lock estimates it over the last thousand or so locked releases (the integral
-    /// itself moves with the jitter by a few ns per period).
+    /// as the lock measured it: the mean step of its settled locked releases (over N of them
+    /// the phase error at either end adds only its own jitter / N), or, before a thousand of
+    /// those, the long-term average of the integral (which itself moves with the jitter by a
+    /// few ns per period).
     pub fn plant_offset_ppm(&self) -> f64 {
         let p = self.cfg.period_ns as f64;
+        let f = if self.locked_steps >= 1000 {
+            self.locked_step_sum_ns as f64 / self.locked_steps as f64
+        } else {
+            self.holdover_ns
+        };
         // Plant period P + f: the plant's rate over ours is P / (P + f).
-        (p / (p + self.holdover_ns) - 1.0) * 1e6
+        (p / (p + f) - 1.0) * 1e6
     }
 
     /// What the lock did so far. Allocates nothing, but copies a small struct: call it
