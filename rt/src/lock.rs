@@ -502,10 +502,10 @@ mod tests {
         /// The newest state published by `t` (states stop after `stop_at` if given).
         fn newest_by(&self, t: u64, stop: Option<(usize, usize)>) -> Option<usize> {
             let mut k = self.stamps.partition_point(|&s| s <= t).checked_sub(1)?;
-            if let Some((from, to)) = stop {
-                if (from..to).contains(&k) {
-                    k = from.checked_sub(1)?;
-                }
+            if let Some((from, to)) = stop
+                && (from..to).contains(&k)
+            {
+                k = from.checked_sub(1)?;
             }
             Some(k)
         }
