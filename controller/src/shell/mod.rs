@@ -6,7 +6,7 @@
 //! real-time setup, so they run at normal priority, unpinned.
 //!
 //! - [`ports`]: the iceoryx2 ports, wire <-> core conversion, the wait for the plant.
-//! - [`release`]: timer or state release, one `next()`.
+//! - [`release`]: timer, phase-locked timer or state release, one `next()`.
 //! - [`stats`]: wake-up, compute, slack, sample age, deadline misses.
 //! - [`events`]: the event ring and its logger thread.
 
