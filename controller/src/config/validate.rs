@@ -8,7 +8,7 @@ use std::path::Path;
 use tdyn_analysis::SosFilter;
 
 use tdyn_model::{Arm, Elbow, TwoLinkPlanar, UrdfArm, UrdfArmConfig};
-use tdyn_rt::RtSettings;
+use tdyn_rt::{LockConfig, RtSettings, Wait};
 use tdyn_scenario::check::{self, per};
 use tdyn_scenario::{ConfigError, KeyError, parse_toml};
 
@@ -53,8 +53,13 @@ pub struct ShellSettings {
     pub plant_lost_ns: u64,
     /// Largest share of cycles in safe mode of a task completed in run mode.
     pub max_safe_share: f64,
-    /// Real-time treatment of the loop thread.
+    /// Real-time treatment of the loop thread (as given; resolved at start, when the plant's
+    /// clock is known).
     pub rt: RtSettings,
+    /// How the loop waits for its release.
+    pub wait: Wait,
+    /// The phase lock (`tick = "locked"`).
+    pub lock: LockConfig,
     /// Joints the plant must have.
     pub dof: usize,
 }
@@ -243,6 +248,19 @@ impl Validated {
         check::within("mass_kg", env.mass_kg, 0.0, 1e6, "kg").map_err(at(ee))?;
         c.rt.validate()
             .map_err(|m| ConfigError::new(file, "controller.rt", m))?;
+        let period_ns = (period_s * 1e9).round() as u64;
+        let lock = c
+            .lock
+            .validate(period_ns)
+            .map_err(|m| ConfigError::new(file, "controller.lock", m))?;
+        let spin_us = check::within(
+            "spin_us",
+            c.spin_us,
+            0.0,
+            period_s * 1e6,
+            "us (at most the period)",
+        )
+        .map_err(at("controller"))?;
         let task = Task::new(&parsed.task, &axis_names, meta.duration_s).map_err(at("task"))?;
         if let ArmSpec::Planar { model, .. } = &arm {
             check_reach(model, &task, meta.duration_s).map_err(at("task"))?;
@@ -299,6 +317,11 @@ impl Validated {
                 plant_lost_ns: secs(w.plant_lost_s),
                 max_safe_share: w.max_safe_share,
                 rt: c.rt.clone(),
+                wait: Wait {
+                    mode: c.wait,
+                    spin_ns: (spin_us * 1000.0).round() as u64,
+                },
+                lock,
                 dof,
             },
             file: file.to_string(),
@@ -468,6 +491,8 @@ fn loop_timing(c: &ControllerConfig, plant: Option<&toml::Value>) -> LoopTiming 
     LoopTiming {
         period_s: c.period_s,
         method: c.discretization,
+        // `tick = "locked"` is checked as the free timer it is before the lock and after a
+        // loss: one cycle of delay (locked, a state is answered in its own period).
         torque_delay_cycles: timing_delay_cycles(lockstep, c.tick == Tick::State)
             + cycles("torque_delay_cycles"),
         sensor_delay_cycles: cycles("sensor_delay_cycles"),
