@@ -1,7 +1,9 @@
 //! `terms()`, `tool_pose()`, `gravity_torques()` and `potential_energy_j()` allocate nothing
-//! after the arm is loaded (a counting global allocator in this test binary).
+//! after the arm is loaded (a counting global allocator in this test binary; it counts on
+//! the test's own thread only, since the harness's threads allocate when they like).
 
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -11,10 +13,22 @@ struct Counting;
 
 static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
 
+thread_local! {
+    /// Whether this thread's allocations count.
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
+
+fn count() {
+    // try_with: a thread being torn down has no thread-locals left (and does not count).
+    if COUNTING.try_with(Cell::get).unwrap_or(false) {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
 // SAFETY: forwards to the system allocator; only counts calls.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        count();
         // SAFETY: same contract as the caller's.
         unsafe { System.alloc(layout) }
     }
@@ -23,7 +37,7 @@ unsafe impl GlobalAlloc for Counting {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        count();
         // SAFETY: same contract as the caller's.
         unsafe { System.realloc(ptr, layout, new_size) }
     }
@@ -34,6 +48,7 @@ static GLOBAL: Counting = Counting;
 
 #[test]
 fn arm_methods_allocate_nothing_after_load() {
+    COUNTING.with(|c| c.set(true));
     let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let cfg = UrdfArmConfig::new("models/panda/panda.urdf", "panda_link0", "panda_hand_tcp");
     let arm = UrdfArm::load(&cfg, &repo).unwrap();

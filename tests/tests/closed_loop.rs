@@ -183,9 +183,10 @@ fn realtime_short_scenario_tracks_force_and_runs_every_cycle() {
             .fold(0.0, f64::max)
     };
     // Looser than lockstep: real time here shares 2 vCPUs with the host.
+    let before_slope = worst(&|i| t[i] > 0.45 && t[i] < 0.6 && y[i] < 2.25);
     assert!(
-        worst(&|i| t[i] > 0.45 && t[i] < 0.6 && y[i] < 2.25) < 5.0,
-        "settled before the slope"
+        before_slope < 5.0,
+        "settled before the slope: worst force error {before_slope} N between 0.45 and 0.6 s ({misses} deadline misses, {skipped} skipped releases)"
     );
     assert!(
         worst(&|i| (2.25..=2.75).contains(&y[i]) && t[i] < 2.3) > 10.0,

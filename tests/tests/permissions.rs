@@ -4,7 +4,8 @@
 //! the root side must never see its torques or serve it state.
 //!
 //! These tests need root (to create the user and to switch to it); CI and the dev machine
-//! run them as root. Without root they print why and return: the one allowed skip.
+//! run them as root. Built by another user they are ignored, with the reason
+//! (`cfg(tdyn_not_root)` from tests/build.rs).
 
 use std::os::unix::fs::{MetadataExt, PermissionsExt};
 use std::os::unix::process::CommandExt;
@@ -17,18 +18,17 @@ use tdyn_tests::{Sandbox, TEST_ROOT, bin, edit, paper_scenario, read_plant_summa
 const OTHER_USER: &str = "tdyn-other";
 const SAFETY: Duration = Duration::from_secs(60);
 
-/// uid and gid of the second user, created on first use; `None` (with the reason printed)
-/// when the tests do not run as root.
-fn other_user() -> Option<(u32, u32)> {
-    static USER: OnceLock<Option<(u32, u32)>> = OnceLock::new();
+/// uid and gid of the second user, created on first use (the tests run as root: see the
+/// module's note).
+fn other_user() -> (u32, u32) {
+    static USER: OnceLock<(u32, u32)> = OnceLock::new();
     *USER.get_or_init(|| {
         // SAFETY: geteuid has no preconditions.
-        if unsafe { libc::geteuid() } != 0 {
-            eprintln!(
-                "SKIPPED: the permission tests need root (to create user {OTHER_USER} and run a process as it)"
-            );
-            return None;
-        }
+        assert_eq!(
+            unsafe { libc::geteuid() },
+            0,
+            "the permission tests need root (to create user {OTHER_USER} and run a process as it)"
+        );
         if lookup(OTHER_USER).is_none() {
             let st = std::process::Command::new("useradd")
                 .args(["-M", "-r", "-s", "/usr/sbin/nologin", OTHER_USER])
@@ -41,7 +41,7 @@ fn other_user() -> Option<(u32, u32)> {
         }
         let ids = lookup(OTHER_USER).unwrap_or_else(|| panic!("cannot create user {OTHER_USER}"));
         assert_ne!(ids.0, 0, "{OTHER_USER} must not be root");
-        Some(ids)
+        ids
     })
 }
 
@@ -188,8 +188,12 @@ fn assert_clear_refusal(who: &str, code: Option<i32>, log: &str) {
 /// from its own iceoryx2 root (where it can create a node) it cannot open the plant's
 /// joint_state either; the plant never accepts a torque and stays in its safe torque.
 #[test]
+#[cfg_attr(
+    tdyn_not_root,
+    ignore = "needs root: creates a second Unix user and runs a process as it"
+)]
 fn other_users_controller_is_refused_and_the_plant_accepts_no_torque() {
-    let Some(ids) = other_user() else { return };
+    let ids = other_user();
     let sb = Sandbox::new("perm_ctrl");
     open_sandbox(&sb);
     let scenario = short_wait_scenario(&sb);
@@ -262,8 +266,12 @@ fn other_users_controller_is_refused_and_the_plant_accepts_no_torque() {
 /// A plant (bridge) of another user while a root controller waits: refused with a clear
 /// message, and the controller never receives a joint_state from it.
 #[test]
+#[cfg_attr(
+    tdyn_not_root,
+    ignore = "needs root: creates a second Unix user and runs a process as it"
+)]
 fn other_users_plant_is_refused_and_the_controller_gets_no_state() {
-    let Some(ids) = other_user() else { return };
+    let ids = other_user();
     let sb = Sandbox::new("perm_plant");
     open_sandbox(&sb);
     let scenario = short_wait_scenario(&sb);
@@ -301,8 +309,12 @@ fn other_users_plant_is_refused_and_the_controller_gets_no_state() {
 /// The binaries' files are reachable by the other user in this setup (else the tests above
 /// would prove nothing but a missing execute bit): it can run `--check`.
 #[test]
+#[cfg_attr(
+    tdyn_not_root,
+    ignore = "needs root: creates a second Unix user and runs a process as it"
+)]
 fn other_user_can_run_the_binaries_at_all() {
-    let Some(ids) = other_user() else { return };
+    let ids = other_user();
     let sb = Sandbox::new("perm_exec");
     open_sandbox(&sb);
     let mut c = as_other(&sb, "controller", ids);

@@ -86,9 +86,10 @@ fn position_tracking_design_holds_zero_position_error_under_constant_force() {
 }
 
 /// Feeding the known surface forward as the normal position input (z_d = z_s(y_d) + f_d/K_E)
-/// at least halves the worst force error on the slope.
+/// all but removes the force error on the slope: measured 44.5 N without, 0.04 N with (lockstep,
+/// the same on every machine); the bounds leave room for a change of integrator, not of law.
 #[test]
-fn cooperation_halves_the_force_error_on_the_slope() {
+fn cooperation_removes_the_force_error_on_the_slope() {
     let sb = Sandbox::new("cooperation");
     let worst = |out: &Path| {
         let csv = Csv::read(&out.join("run.csv"));
@@ -106,11 +107,11 @@ fn cooperation_halves_the_force_error_on_the_slope() {
     let plain = worst(&run(&sb, &scenario("paper.toml"), "plain"));
     let coop = worst(&run(&sb, &scenario("paper_cooperation.toml"), "coop"));
     assert!(
-        plain > 10.0,
+        plain > 30.0,
         "without cooperation the slope costs {plain} N"
     );
     assert!(
-        coop <= 0.5 * plain,
-        "with cooperation {coop} N, without {plain} N"
+        coop < 0.5 && coop <= 0.02 * plain,
+        "with cooperation {coop} N (at most 0.5 N, 2 % of the {plain} N without)"
     );
 }

@@ -377,6 +377,48 @@ mod tests {
         }
     }
 
+    /// In contact, with a moving set-point, the tip acceleration is the paper's target
+    /// dynamics with the compensated force error,
+    /// `xdd = xdd_d + Kv (xd_d - xd) + Kp (x_d - x) - H fc` with `fc = f - f_d`, and H's output
+    /// is the filter's own response to the errors it saw (a second copy of the filter is fed
+    /// the same errors).
+    #[test]
+    fn task_acceleration_includes_the_compensated_force_error() {
+        let mut law = paper_law();
+        let mut h = law.cfg.h[1];
+        let q = JointVec::<2>::new(0.25, -0.7);
+        let qd = JointVec::<2>::new(-0.1, 0.3);
+        let mut sp = setpoint([2.0, 0.01], [0.0, -100.0]);
+        sp.xd_m_s[0] = 0.98;
+        sp.xdd_m_s2[0] = 0.5;
+        sp.xdd_m_s2[1] = -0.2;
+        for (k, f_z) in [-60.0, -85.0, -97.0, -120.0].into_iter().enumerate() {
+            let m = Measurement {
+                q_rad: q,
+                qd_rad_s: qd,
+                f_n: TaskVec::<2>::new(0.0, f_z),
+            };
+            let out = law.step(&m, &sp);
+            let h_z = h.step(f_z - sp.f_n[1]);
+            assert!(h_z.abs() > 0.1, "step {k}: H acts ({h_z})");
+            assert_eq!(out.fc_n[1], f_z - sp.f_n[1]);
+            assert!((out.h_out[1] - h_z).abs() < 1e-12, "step {k}: H output");
+            let model = law.model();
+            let xdd = model.jacobian(&q) * out.u_rad_s2 + model.jacobian_dot_qd(&q, &qd);
+            for i in 0..2 {
+                let expect = sp.xdd_m_s2[i]
+                    + 40.0 * (sp.xd_m_s[i] - out.xd_m_s[i])
+                    + 400.0 * (sp.x_m[i] - out.x_m[i])
+                    - out.h_out[i];
+                assert!(
+                    (xdd[i] - expect).abs() < 1e-8 * (1.0 + expect.abs()),
+                    "step {k}, axis {i}: {} vs {expect}",
+                    xdd[i]
+                );
+            }
+        }
+    }
+
     #[test]
     fn force_error_below_desired_push_drives_the_tip_down() {
         // No contact yet (f = 0) but f_d = -100 N: fc = +100 N, H integrates it, and the

@@ -346,7 +346,10 @@ impl<'a> ControllerLoop<'a> {
             },
             &found.state,
             &found.force,
-            now,
+            // When the first state came, not now: the seq a real-time plant reached by the
+            // first cycle is judged against the time that really passed (a slow start-up
+            // under load read as an implausible jump and refused the plant).
+            found.received_ns,
         );
         let core = ControllerCore::new(cfg.core, cfg.build_law(&found.state.q_rad), cfg.task);
         Ok(Some(ControllerLoop {

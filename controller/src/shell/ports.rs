@@ -43,6 +43,9 @@ pub struct Found {
     /// Whether its joint_state came with the joint_state event (needed by `tick = "state"`
     /// and a lockstep plant).
     pub state_events: bool,
+    /// CLOCK_MONOTONIC when `state` was taken [ns]: the start-up after the wait (threads,
+    /// real-time setup, mlockall) may take a while, during which a real-time plant runs on.
+    pub received_ns: u64,
 }
 
 /// Why the wait for the plant ended without one.
@@ -87,6 +90,7 @@ impl Ports {
         let t0 = monotonic_ns();
         let mut notice_ns = t0;
         let mut state: Option<JointState> = None;
+        let mut received_ns = t0;
         let mut force: Option<ForceSensor> = None;
         let mut events = false;
         loop {
@@ -95,6 +99,7 @@ impl Ports {
             }
             if let Some(s) = self.take_raw_state() {
                 state = Some(s);
+                received_ns = monotonic_ns();
             }
             if let Some(f) = self.take_raw_force() {
                 force = Some(f);
@@ -113,6 +118,7 @@ impl Ports {
                     version: s.version,
                     dof: s.dof,
                     state_events: events,
+                    received_ns,
                 });
             }
             let now = monotonic_ns();
