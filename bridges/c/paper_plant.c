@@ -21,6 +21,8 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sched.h>
+#include <sys/mman.h>
 #include <time.h>
 
 #include "tdyn_bridge.h"
@@ -155,6 +157,18 @@ int main(int argc, char **argv) {
     sa.sa_handler = on_signal;
     sigaction(SIGINT, &sa, NULL);
     sigaction(SIGTERM, &sa, NULL);
+
+    /* In real time, the loop thread asks for what plant-sim takes by default: SCHED_FIFO one
+     * above the controller (81; it stands for the drives, whose cycle an overrunning
+     * controller must never delay) and locked memory. Without the rights: one warning, and
+     * on. After tdyn_bridge_open, so threads it started stay on the normal scheduler. */
+    if (!lockstep) {
+        struct sched_param sp = {.sched_priority = 81};
+        if (sched_setscheduler(0, SCHED_FIFO, &sp) != 0)
+            fprintf(stderr, "paper_plant: warning: no SCHED_FIFO 81 (need CAP_SYS_NICE or an rtprio limit): running on the normal scheduler\n");
+        if (mlockall(MCL_CURRENT | MCL_FUTURE) != 0)
+            fprintf(stderr, "paper_plant: warning: cannot lock memory (need CAP_IPC_LOCK or a memlock limit)\n");
+    }
 
     /* Start at rest with the tip 2 mm above the surface, elbow up (q2 < 0). */
     arm_state s = {{0, 0}, {0, 0}};

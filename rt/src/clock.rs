@@ -163,7 +163,9 @@ mod tests {
                 break r;
             }
         };
-        assert_eq!(r.scheduled_ns + r.skipped * 1_000_000, t0 - 30_000);
+        // Woken late (a loaded machine), the clock releases the newest due period and counts
+        // the ones it skipped: the shifted release is `skipped` periods before.
+        assert_eq!(r.scheduled_ns - r.skipped * 1_000_000, t0 - 30_000);
         assert_eq!(r.deadline_ns, r.scheduled_ns + 1_000_000);
         assert_eq!(clock.next_ns(), r.deadline_ns);
     }

@@ -450,20 +450,20 @@ fn controller_killed_plant_holds_then_brakes_and_new_controller_takes_over_smoot
     // The samples: flags and applied torque around the kill.
     let by_seq: std::collections::HashMap<u64, &JointState> =
         states.iter().map(|s| (s.seq, s)).collect();
-    let first_safe = states
+    // One state per plant cycle; its seq counts the plant's periods, so a cycle that caught
+    // up after a late wake-up (a loaded machine) advances it by more than one: the window is
+    // counted in the states published, not in seq numbers.
+    let first_safe_at = states
         .iter()
-        .find(|s| s.seq > before.cycles && s.status & plant_flags::SAFE_TORQUE != 0)
-        .expect("a state flagged SAFE_TORQUE after the kill")
-        .seq;
-    let window: Vec<&JointState> = (first_safe - HOLD_CYCLES - 1..=first_safe)
-        .map(|k| {
-            *by_seq.get(&k).unwrap_or_else(|| {
-                panic!(
-                    "the test peer missed joint_state {k} (of {} seen)",
-                    states.len()
-                )
-            })
-        })
+        .position(|s| s.seq > before.cycles && s.status & plant_flags::SAFE_TORQUE != 0)
+        .expect("a state flagged SAFE_TORQUE after the kill");
+    assert!(
+        states.windows(2).all(|w| w[0].seq < w[1].seq),
+        "the test peer saw every state once, in order"
+    );
+    let first_safe = states[first_safe_at].seq;
+    let window: Vec<&JointState> = states[first_safe_at - HOLD_CYCLES as usize - 1..=first_safe_at]
+        .iter()
         .collect();
     let last_fresh = window[0];
     assert_eq!(
