@@ -212,17 +212,7 @@ impl<'a> ControllerLoop<'a> {
             .as_deref()
             .map(RecordWriter::create)
             .transpose()?;
-        let bus = Bus::open(
-            &format!("tdyn-controller-{}", std::process::id()),
-            &opts.bus,
-        )?;
-        let removed = bus.cleanup_dead_nodes();
-        if removed > 0 {
-            info!(
-                "removed the iceoryx2 resources of {removed} dead process(es) of prefix {}",
-                opts.bus.prefix
-            );
-        }
+        let bus = open_bus(opts)?;
         let mut ports = Ports::open(&bus)?;
         let sh = &cfg.shell;
         let service = opts.bus.service_name::<tdyn_protocol::JointState>();
@@ -230,52 +220,13 @@ impl<'a> ControllerLoop<'a> {
             "waiting for joint_state and force_sensor on {service} (up to {} s)",
             sh.wait_for_plant_ns as f64 * 1e-9
         );
-        let found = match ports.wait_for_plant(sh.wait_for_plant_ns, &opts.stop, &service) {
-            Ok(f) => f,
-            Err(NotFound::Stopped) => return Ok(None),
-            Err(NotFound::NoState) => {
-                return Err(RunError::NoPlant {
-                    in_use: tdyn_protocol::bus::describe_prefixes_in_use(&opts.bus, &service),
-                    service,
-                    waited_s: sh.wait_for_plant_ns as f64 * 1e-9,
-                    prefix: opts.bus.prefix.clone(),
-                    files: format!(
-                        "iceoryx2 file prefix {}, root {}",
-                        opts.bus.file_prefix(),
-                        opts.bus.root
-                    ),
-                });
-            }
-            Err(NotFound::NoForce) => return Err(RunError::NoForce { service }),
+        let Some(found) = wait_for_plant(&mut ports, cfg, opts, &service)? else {
+            return Ok(None);
         };
-        check_found(cfg, &found, &service)?;
-        // A URDF arm's contact loop is checked at the pose the plant starts in.
         let tick_now = opts.tick.unwrap_or(sh.tick);
-        cfg.check_stability_at(&found.state.q_rad, found.lockstep, tick_now)
-            .map_err(|e| RunError::StartRefused {
-                file: e.file.clone(),
-                key: e.key.clone(),
-                detail: e.message.clone(),
-            })?;
+        check_found(cfg, &found, &service, tick_now)?;
         let lockstep = found.lockstep;
-        let mut tick = opts.tick.unwrap_or(sh.tick);
-        if lockstep && tick != Tick::State {
-            warn!(
-                "the plant runs in lockstep and waits for each torque; using tick = \"state\" instead of \"{}\"",
-                tick.name()
-            );
-            tick = Tick::State;
-        }
-        if !found.state_events && tick == Tick::State {
-            warn!(
-                "joint_state samples arrive on {service} without its event (the event service of the same name): with tick = \"state\"{} every cycle waits for an event that never comes (up to 100 ms); the plant or bridge must notify the joint_state event after each publish (protocol/PROTOCOL.md, section 4)",
-                if lockstep {
-                    " against a lockstep plant"
-                } else {
-                    ""
-                }
-            );
-        }
+        let tick = tick_for(tick_now, &found, &service);
         info!(
             "plant found (seq {}, {}); tick = {}, period {} us, task {} s",
             found.state.seq,
@@ -288,17 +239,7 @@ impl<'a> ControllerLoop<'a> {
         // loop's SCHED_FIFO priority and CPU.
         let logger = EventLogger::start();
         let record = match record_file {
-            Some(file) => Some(RecordWriter::start(
-                file,
-                &RecordHeader {
-                    scenario: cfg.meta.name.clone(),
-                    period_s: cfg.core.period_s,
-                    tick: tick.name().to_string(),
-                    plant_lockstep: lockstep,
-                    dof: sh.dof,
-                    axes: cfg.axis_names.iter().map(|a| a.to_string()).collect(),
-                },
-            )?),
+            Some(file) => Some(start_record(file, cfg, tick, lockstep)?),
             None => None,
         };
         let rt = tdyn_rt::setup::apply(
@@ -309,48 +250,8 @@ impl<'a> ControllerLoop<'a> {
             warn!("{w}");
         }
         let now = monotonic_ns();
-        let source = match tick {
-            Tick::Timer => ReleaseSource::timer(sh.period_ns, sh.wait),
-            Tick::Locked => {
-                if !release::stamp_on_our_clock(&found.state, now) {
-                    warn!(
-                        "the plant's state stamps are not on this host's CLOCK_MONOTONIC: tick = \"locked\" cannot measure the phase and runs as a free timer; stamp states with CLOCK_MONOTONIC, or use tick = \"state\""
-                    );
-                }
-                ReleaseSource::locked(sh.lock, sh.wait, &found.state, now)
-            }
-            Tick::State => ReleaseSource::state(
-                lockstep,
-                if lockstep {
-                    sh.lockstep_timeout_ns
-                } else {
-                    sh.period_ns
-                },
-                sh.period_ns,
-                sh.wait,
-                found.state,
-            ),
-        };
-        let tracker = InputTracker::new(
-            TrackerConfig {
-                // Locked: one release per state, so task time follows the plant's seq, which
-                // also keeps it right when a state comes too late for its release.
-                clocking: match tick {
-                    Tick::Timer => Clocking::Timer,
-                    Tick::State | Tick::Locked => Clocking::State,
-                },
-                lockstep,
-                period_ns: sh.period_ns,
-                stale_cycles: cfg.core.stale_cycles,
-                limits: cfg.limits,
-            },
-            &found.state,
-            &found.force,
-            // When the first state came, not now: the seq a real-time plant reached by the
-            // first cycle is judged against the time that really passed (a slow start-up
-            // under load read as an implausible jump and refused the plant).
-            found.received_ns,
-        );
+        let source = release_source(sh, tick, &found, now);
+        let tracker = tracker_for(cfg, tick, &found);
         let core = ControllerCore::new(cfg.core, cfg.build_law(&found.state.q_rad), cfg.task);
         Ok(Some(ControllerLoop {
             cfg,
@@ -680,8 +581,154 @@ impl<'a> ControllerLoop<'a> {
     }
 }
 
-/// The plant must speak our protocol, have our joints, and start where the watchdog accepts.
-fn check_found(cfg: &Validated, found: &Found, service: &str) -> Result<(), RunError> {
+/// The controller's iceoryx2 node, after removing what dead processes of the prefix left.
+fn open_bus(opts: &RunOptions) -> Result<Bus, RunError> {
+    let bus = Bus::open(
+        &format!("tdyn-controller-{}", std::process::id()),
+        &opts.bus,
+    )?;
+    let removed = bus.cleanup_dead_nodes();
+    if removed > 0 {
+        info!(
+            "removed the iceoryx2 resources of {removed} dead process(es) of prefix {}",
+            opts.bus.prefix
+        );
+    }
+    Ok(bus)
+}
+
+/// Starts the record's writer thread on the file created at start.
+fn start_record(
+    file: crate::record::RecordFile,
+    cfg: &Validated,
+    tick: Tick,
+    lockstep: bool,
+) -> Result<(RecordWriter, RecordSink), RunError> {
+    Ok(RecordWriter::start(
+        file,
+        &RecordHeader {
+            scenario: cfg.meta.name.clone(),
+            period_s: cfg.core.period_s,
+            tick: tick.name().to_string(),
+            plant_lockstep: lockstep,
+            dof: cfg.shell.dof,
+            axes: cfg.axis_names.iter().map(|a| a.to_string()).collect(),
+        },
+    )?)
+}
+
+/// Waits for the plant's first state and force of one seq; `None` when stopped while
+/// waiting, and an error that lists the prefixes in use when none came.
+fn wait_for_plant(
+    ports: &mut Ports,
+    cfg: &Validated,
+    opts: &RunOptions,
+    service: &str,
+) -> Result<Option<Found>, RunError> {
+    let sh = &cfg.shell;
+    match ports.wait_for_plant(sh.wait_for_plant_ns, &opts.stop, service) {
+        Ok(f) => Ok(Some(f)),
+        Err(NotFound::Stopped) => Ok(None),
+        Err(NotFound::NoState) => Err(RunError::NoPlant {
+            in_use: tdyn_protocol::bus::describe_prefixes_in_use(&opts.bus, service),
+            service: service.to_string(),
+            waited_s: sh.wait_for_plant_ns as f64 * 1e-9,
+            prefix: opts.bus.prefix.clone(),
+            files: format!(
+                "iceoryx2 file prefix {}, root {}",
+                opts.bus.file_prefix(),
+                opts.bus.root
+            ),
+        }),
+        Err(NotFound::NoForce) => Err(RunError::NoForce {
+            service: service.to_string(),
+        }),
+    }
+}
+
+/// The tick that runs against the plant found: a lockstep plant waits for each torque, so
+/// it releases the cycles; a state tick needs the state's event (warned when missing).
+fn tick_for(asked: Tick, found: &Found, service: &str) -> Tick {
+    let lockstep = found.lockstep;
+    let mut tick = asked;
+    if lockstep && tick != Tick::State {
+        warn!(
+            "the plant runs in lockstep and waits for each torque; using tick = \"state\" instead of \"{}\"",
+            tick.name()
+        );
+        tick = Tick::State;
+    }
+    if !found.state_events && tick == Tick::State {
+        warn!(
+            "joint_state samples arrive on {service} without its event (the event service of the same name): with tick = \"state\"{} every cycle waits for an event that never comes (up to 100 ms); the plant or bridge must notify the joint_state event after each publish (protocol/PROTOCOL.md, section 4)",
+            if lockstep {
+                " against a lockstep plant"
+            } else {
+                ""
+            }
+        );
+    }
+    tick
+}
+
+/// What releases the cycles of `tick`, starting at `now_ns`.
+fn release_source(
+    sh: &crate::config::ShellSettings,
+    tick: Tick,
+    found: &Found,
+    now_ns: u64,
+) -> ReleaseSource {
+    match tick {
+        Tick::Timer => ReleaseSource::timer(sh.period_ns, sh.wait),
+        Tick::Locked => {
+            if !release::stamp_on_our_clock(&found.state, now_ns) {
+                warn!(
+                    "the plant's state stamps are not on this host's CLOCK_MONOTONIC: tick = \"locked\" cannot measure the phase and runs as a free timer; stamp states with CLOCK_MONOTONIC, or use tick = \"state\""
+                );
+            }
+            ReleaseSource::locked(sh.lock, sh.wait, &found.state, now_ns)
+        }
+        Tick::State => ReleaseSource::state(
+            found.lockstep,
+            if found.lockstep {
+                sh.lockstep_timeout_ns
+            } else {
+                sh.period_ns
+            },
+            sh.period_ns,
+            sh.wait,
+            found.state,
+        ),
+    }
+}
+
+/// The input tracker, from the plant's first state and force.
+fn tracker_for(cfg: &Validated, tick: Tick, found: &Found) -> InputTracker {
+    InputTracker::new(
+        TrackerConfig {
+            // Locked: one release per state, so task time follows the plant's seq, which
+            // also keeps it right when a state comes too late for its release.
+            clocking: match tick {
+                Tick::Timer => Clocking::Timer,
+                Tick::State | Tick::Locked => Clocking::State,
+            },
+            lockstep: found.lockstep,
+            period_ns: cfg.shell.period_ns,
+            stale_cycles: cfg.core.stale_cycles,
+            limits: cfg.limits,
+        },
+        &found.state,
+        &found.force,
+        // When the first state came, not now: the seq a real-time plant reached by the
+        // first cycle is judged against the time that really passed (a slow start-up under
+        // load read as an implausible jump and refused the plant).
+        found.received_ns,
+    )
+}
+
+/// The plant must speak our protocol, have our joints, start where the watchdog accepts, and
+/// at its start pose the contact loop must be stable.
+fn check_found(cfg: &Validated, found: &Found, service: &str, tick: Tick) -> Result<(), RunError> {
     if found.version != PROTOCOL_VERSION {
         return Err(RunError::PeerMismatch {
             service: service.to_string(),
@@ -731,7 +778,13 @@ fn check_found(cfg: &Validated, found: &Found, service: &str) -> Result<(), RunE
             });
         }
     }
-    Ok(())
+    // A URDF arm's contact loop is checked at the pose the plant starts in.
+    cfg.check_stability_at(&found.state.q_rad, found.lockstep, tick)
+        .map_err(|e| RunError::StartRefused {
+            file: e.file.clone(),
+            key: e.key.clone(),
+            detail: e.message.clone(),
+        })
 }
 
 fn row(out: &CycleOutput, state: &StateSample, force: &WrenchSample, flags: u32) -> RecordRow {
