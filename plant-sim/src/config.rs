@@ -116,6 +116,12 @@ pub struct PlantConfig {
     /// Study option: force readings published this many cycles late (default 0, at most 16).
     #[serde(default)]
     pub sensor_delay_cycles: u32,
+    /// Study option: the planar arm's truth has link `i`'s mass and inertia times
+    /// `mass_scale[i]` (default: none, the arm as given). The controller's model is not
+    /// changed, so a scale `s` makes its estimate `1/s` of the truth (a mass-mismatch study).
+    /// A URDF arm takes its own `[plant.arm] mass_scale`.
+    #[serde(default)]
+    pub mass_scale: Vec<f64>,
     /// Study option: the real-time clock runs this many ppm fast (+) or slow (-) against the
     /// host's CLOCK_MONOTONIC, like a drive's crystal (default 0, at most +-1000; resolution 1
     /// ns of the period). Physics still advances `period_s` per period.
@@ -260,10 +266,20 @@ impl ValidatedPlant {
                         "is for an arm from a URDF file; the planar arm takes [plant.start] and [plant.environment]",
                     ));
                 }
+                let mut arm = *params;
+                if !p.mass_scale.is_empty() {
+                    let scale: [f64; 2] =
+                        per("mass_scale", &p.mass_scale, 2, "link", "1", check::positive)
+                            .map_err(at)?;
+                    for i in 0..2 {
+                        arm.mass_kg[i] *= scale[i];
+                        arm.inertia_kgm2[i] *= scale[i];
+                    }
+                }
                 let sim = SimConfig {
                     period_s: p.period_s,
                     substeps: p.substeps,
-                    arm: *params,
+                    arm,
                     environment: p.environment.ok_or_else(|| need("environment"))?,
                     start: p.start.ok_or_else(|| need("start"))?,
                     sensor: p.sensor,
@@ -296,6 +312,13 @@ impl ValidatedPlant {
                         file,
                         "plant.sensor",
                         "the sensor model is not available for URDF arms yet (their wrench is ideal): remove [plant.sensor]",
+                    ));
+                }
+                if !p.mass_scale.is_empty() {
+                    return Err(ConfigError::new(
+                        file,
+                        "plant.mass_scale",
+                        "is for the planar arm; an arm from a URDF file takes mass_scale in [plant.arm]",
                     ));
                 }
                 if p.torque_delay_cycles != 0 || p.sensor_delay_cycles != 0 {
@@ -419,6 +442,23 @@ mod tests {
         let text = PAPER_SCENARIO.replacen("substeps = 10", "substeps = 4000000000", 1);
         let e = ValidatedPlant::from_text("s.toml", &text).unwrap_err();
         assert_eq!(e.key, "plant.substeps", "{e}");
+    }
+
+    #[test]
+    fn mass_scale_scales_the_truths_links_and_names_a_bad_value() {
+        let text =
+            PAPER_SCENARIO.replacen("[plant.arm]", "mass_scale = [2.0, 0.5]\n\n[plant.arm]", 1);
+        let v = ValidatedPlant::from_text("s.toml", &text).unwrap();
+        let arm = v.planar().unwrap().arm;
+        assert_eq!(arm.mass_kg, [20.0, 5.0]);
+        assert_eq!(arm.inertia_kgm2[1], 3.3333333333333335 * 0.5);
+        let text =
+            PAPER_SCENARIO.replacen("[plant.arm]", "mass_scale = [2.0, 0.0]\n\n[plant.arm]", 1);
+        let e = ValidatedPlant::from_text("s.toml", &text).unwrap_err();
+        assert_eq!(e.key, "plant.mass_scale", "{e}");
+        let text = PAPER_SCENARIO.replacen("[plant.arm]", "mass_scale = [2.0]\n\n[plant.arm]", 1);
+        let e = ValidatedPlant::from_text("s.toml", &text).unwrap_err();
+        assert_eq!(e.key, "plant.mass_scale", "{e}");
     }
 
     #[test]

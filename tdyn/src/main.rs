@@ -25,6 +25,7 @@ mod report;
 mod run;
 mod scenario;
 mod status;
+mod sweep;
 
 use std::process::ExitCode;
 
@@ -77,6 +78,11 @@ enum Cmd {
     /// Internal: the physics figures of a controller record as JSON (runs of other plants).
     #[command(name = "record-figures", hide = true)]
     RecordFigures(figures::FiguresArgs),
+    /// Sweep scenario keys (--set KEY=a,b,c | a..b:n | a..b:n:log, a grid or --sample N) in
+    /// lockstep on all cores: per point the run's figures, a verdict and the analysis's
+    /// prediction; writes sweep.csv, sweep.json and plots. Exit 130 after ctrl-c (the finished
+    /// points are written).
+    Sweep(sweep::SweepArgs),
 }
 
 /// The exit code of an error: bad input 2, a failed run its own code, ctrl-c 130, else 1.
@@ -98,7 +104,7 @@ fn main() -> ExitCode {
     // Only the commands that poll the ctrl-c flag install its handler; the others keep the
     // default SIGINT action and end at once.
     let stop = match &cli.command {
-        Cmd::Run(_) | Cmd::Bench(_) | Cmd::Status(_) | Cmd::Record(_) => {
+        Cmd::Run(_) | Cmd::Bench(_) | Cmd::Status(_) | Cmd::Record(_) | Cmd::Sweep(_) => {
             match tdyn_rt::process::stop_flag() {
                 Ok(s) => s,
                 Err(e) => {
@@ -153,6 +159,10 @@ fn main() -> ExitCode {
         Cmd::Convert(args) => convert::run(&args).map(|line| {
             println!("{line}");
             0
+        }),
+        Cmd::Sweep(args) => sweep::run(&args, stop).map(|out| {
+            print!("{}", out.text);
+            out.code
         }),
         Cmd::RecordFigures(args) => figures::run(&args).map(|json| {
             println!("{json}");

@@ -1,0 +1,304 @@
+//! The sweep's pictures. One key: `sweep.png`, each figure over the key (points coloured by
+//! verdict), with the analysis's predicted stability bound as a dashed line where the
+//! prediction turns from stable to unstable. Two keys: `sweep_map.png`, a heat map of one
+//! figure over both keys (log colour scale; diverged cells crossed, refused ones grey), with
+//! the predicted bound drawn as a red line between the cells predicted stable and the ones
+//! predicted unstable.
+
+use std::path::Path;
+
+use plotters::coord::ranged1d::SegmentValue;
+use plotters::prelude::*;
+
+use super::Table;
+use super::point::Verdict;
+use crate::plots::{PlotResult, register_font};
+
+/// Draws the pictures that fit the sweep's keys; returns the files written. A picture that
+/// cannot be drawn is left out with a warning (the data files are the result).
+pub fn pictures(t: &Table, figure: Option<&str>, dir: &Path) -> Vec<String> {
+    let mut files = Vec::new();
+    let numeric = |k: usize| t.rows.iter().all(|(_, r)| r.values[k].as_f64().is_some());
+    if t.rows.is_empty() {
+        return files;
+    }
+    match t.sets.len() {
+        1 if numeric(0) => match line_plots(t, &dir.join("sweep.png")) {
+            Ok(()) => files.push("sweep.png".to_string()),
+            Err(e) => tracing::warn!("sweep.png not drawn: {e}"),
+        },
+        2 => {
+            let name = figure
+                .map(str::to_string)
+                .or_else(|| {
+                    t.figures
+                        .iter()
+                        .find(|f| *f == "slope_worst_error_n")
+                        .cloned()
+                })
+                .or_else(|| t.figures.first().cloned());
+            if let Some(name) = name {
+                match heat_map(t, &name, &dir.join("sweep_map.png")) {
+                    Ok(()) => files.push("sweep_map.png".to_string()),
+                    Err(e) => tracing::warn!("sweep_map.png not drawn: {e}"),
+                }
+            }
+        }
+        _ => {}
+    }
+    files
+}
+
+fn verdict_color(v: Verdict) -> RGBColor {
+    match v {
+        Verdict::Settled => RGBColor(30, 90, 200),
+        Verdict::Diverged => RGBColor(210, 30, 30),
+        Verdict::SafeMode => RGBColor(240, 140, 0),
+        Verdict::Refused => RGBColor(130, 130, 130),
+    }
+}
+
+/// The figures worth a panel: not the relative copies, not the desired height.
+fn panel_figures(t: &Table) -> Vec<String> {
+    t.figures
+        .iter()
+        .filter(|f| !f.ends_with("_rel") && !f.contains("final_z"))
+        .filter(|f| {
+            t.rows
+                .iter()
+                .any(|(_, r)| Table::figure(r, f).is_some_and(f64::is_finite))
+        })
+        .cloned()
+        .collect()
+}
+
+fn line_plots(t: &Table, path: &Path) -> PlotResult {
+    register_font();
+    let figs = panel_figures(t);
+    let cols = 2usize;
+    let rows_n = figs.len().div_ceil(cols).max(1);
+    let root = BitMapBackend::new(path, (1400, 360 * rows_n as u32 + 60)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let key = &t.sets[0].key;
+    let log_x = t.sets[0].values.is_log();
+    let root = root.titled(
+        &format!("sweep over {key}: blue settled, red diverged, orange safe mode; dashed: predicted stability bound"),
+        ("sans-serif", 22),
+    )?;
+    let panels = root.split_evenly((rows_n, cols));
+    let mut pts: Vec<(f64, &super::PointResult)> = t
+        .rows
+        .iter()
+        .filter_map(|(_, r)| Some((r.values[0].as_f64()?, *r)))
+        .collect();
+    pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let (x_lo, x_hi) = (pts[0].0, pts[pts.len() - 1].0);
+    let (x_lo, x_hi) = if x_hi > x_lo {
+        (x_lo, x_hi)
+    } else {
+        (x_lo - 0.5, x_hi + 0.5)
+    };
+    // Where the prediction turns: between neighbours (geometric mean on a log axis).
+    let bounds: Vec<f64> = pts
+        .windows(2)
+        .filter_map(|w| {
+            let (a, b) = (w[0].1.prediction?, w[1].1.prediction?);
+            (a.stable != b.stable).then(|| {
+                if log_x {
+                    (w[0].0 * w[1].0).sqrt()
+                } else {
+                    0.5 * (w[0].0 + w[1].0)
+                }
+            })
+        })
+        .collect();
+    for (panel, name) in panels.iter().zip(&figs) {
+        let vals: Vec<(f64, f64, Verdict)> = pts
+            .iter()
+            .filter_map(|(x, r)| Some((*x, Table::figure(r, name)?, r.verdict)))
+            .filter(|(_, y, _)| y.is_finite())
+            .collect();
+        let (lo, hi) = vals
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), v| {
+                (l.min(v.1), h.max(v.1))
+            });
+        let pad = ((hi - lo) * 0.08).max(1e-9);
+        let (lo, hi) = (lo - pad, hi + pad);
+        let mut b = ChartBuilder::on(panel);
+        b.caption(name, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(70);
+        macro_rules! draw {
+            ($chart:expr) => {{
+                let mut chart = $chart;
+                chart
+                    .configure_mesh()
+                    .x_desc(key.as_str())
+                    .label_style(("sans-serif", 14))
+                    .draw()?;
+                chart.draw_series(LineSeries::new(
+                    vals.iter().map(|v| (v.0, v.1)),
+                    BLACK.mix(0.4).stroke_width(1),
+                ))?;
+                chart.draw_series(
+                    vals.iter()
+                        .map(|v| Circle::new((v.0, v.1), 4, verdict_color(v.2).filled())),
+                )?;
+                for x in &bounds {
+                    chart.draw_series(DashedLineSeries::new(
+                        [(*x, lo), (*x, hi)],
+                        8,
+                        5,
+                        RED.stroke_width(2),
+                    ))?;
+                }
+            }};
+        }
+        if log_x {
+            draw!(b.build_cartesian_2d((x_lo..x_hi).log_scale(), lo..hi)?);
+        } else {
+            draw!(b.build_cartesian_2d(x_lo..x_hi, lo..hi)?);
+        }
+    }
+    root.present()?;
+    Ok(())
+}
+
+fn heat_map(t: &Table, figure: &str, path: &Path) -> PlotResult {
+    register_font();
+    // The distinct values of each key, in sweep order (the grid's order).
+    let distinct = |k: usize| {
+        let mut v: Vec<super::spec::Value> = Vec::new();
+        for (_, r) in t.rows {
+            if !v.contains(&r.values[k]) {
+                v.push(r.values[k].clone());
+            }
+        }
+        if v.iter().all(|x| x.as_f64().is_some()) {
+            v.sort_by(|a, b| {
+                a.as_f64()
+                    .unwrap_or(0.0)
+                    .total_cmp(&b.as_f64().unwrap_or(0.0))
+            });
+        }
+        v
+    };
+    let (xs, ys) = (distinct(0), distinct(1));
+    let (nx, ny) = (xs.len() as i32, ys.len() as i32);
+    let cell = |i: i32, j: i32| {
+        t.rows
+            .iter()
+            .map(|(_, r)| *r)
+            .find(|r| r.values[0] == xs[i as usize] && r.values[1] == ys[j as usize])
+    };
+    let finite: Vec<f64> = t
+        .rows
+        .iter()
+        .filter_map(|(_, r)| Table::figure(r, figure))
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .collect();
+    let (lo, hi) = finite
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), v| {
+            (l.min(v.log10()), h.max(v.log10()))
+        });
+    let span = if hi > lo { hi - lo } else { 1.0 };
+    let color = |v: f64| {
+        let s = ((v.log10() - lo) / span).clamp(0.0, 1.0);
+        HSLColor(0.66 * (1.0 - s), 0.85, 0.5)
+    };
+    let root = BitMapBackend::new(path, (1400, 300 + 70 * ny.max(1) as u32)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            format!(
+                "{figure} (colour, log scale {:.3e} .. {:.3e}); X diverged, grey refused; red line: predicted stability bound",
+                10f64.powf(lo),
+                10f64.powf(hi)
+            ),
+            ("sans-serif", 18),
+        )
+        .margin(20)
+        .x_label_area_size(60)
+        .y_label_area_size(110)
+        .build_cartesian_2d((0..nx).into_segmented(), (0..ny).into_segmented())?;
+    let xs_l = xs.clone();
+    let ys_l = ys.clone();
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .x_desc(t.sets[0].key.as_str())
+        .y_desc(t.sets[1].key.as_str())
+        .x_labels(nx as usize)
+        .y_labels(ny as usize)
+        .x_label_formatter(&move |v| match v {
+            SegmentValue::CenterOf(i) if (*i as usize) < xs_l.len() => short(&xs_l[*i as usize]),
+            _ => String::new(),
+        })
+        .y_label_formatter(&move |v| match v {
+            SegmentValue::CenterOf(i) if (*i as usize) < ys_l.len() => short(&ys_l[*i as usize]),
+            _ => String::new(),
+        })
+        .label_style(("sans-serif", 14))
+        .axis_desc_style(("sans-serif", 18))
+        .draw()?;
+    let e = SegmentValue::Exact;
+    for i in 0..nx {
+        for j in 0..ny {
+            let Some(r) = cell(i, j) else { continue };
+            let fill: RGBAColor = match (r.verdict, Table::figure(r, figure)) {
+                (Verdict::Refused, _) => RGBColor(170, 170, 170).to_rgba(),
+                (_, Some(v)) if v.is_finite() && v > 0.0 => color(v).to_rgba(),
+                _ => RGBColor(60, 60, 60).to_rgba(),
+            };
+            chart.draw_series(std::iter::once(Rectangle::new(
+                [(e(i), e(j)), (e(i + 1), e(j + 1))],
+                fill.filled(),
+            )))?;
+            if r.verdict == Verdict::Diverged || r.verdict == Verdict::SafeMode {
+                chart.draw_series([
+                    PathElement::new(
+                        vec![(e(i), e(j)), (e(i + 1), e(j + 1))],
+                        BLACK.stroke_width(2),
+                    ),
+                    PathElement::new(
+                        vec![(e(i), e(j + 1)), (e(i + 1), e(j))],
+                        BLACK.stroke_width(2),
+                    ),
+                ])?;
+            }
+        }
+    }
+    let stable = |i: i32, j: i32| cell(i, j).and_then(|r| r.prediction).map(|p| p.stable);
+    let red = RED.stroke_width(5);
+    for i in 0..nx {
+        for j in 0..ny {
+            let Some(s) = stable(i, j) else { continue };
+            if i + 1 < nx && stable(i + 1, j).is_some_and(|o| o != s) {
+                chart.draw_series(std::iter::once(PathElement::new(
+                    vec![(e(i + 1), e(j)), (e(i + 1), e(j + 1))],
+                    red,
+                )))?;
+            }
+            if j + 1 < ny && stable(i, j + 1).is_some_and(|o| o != s) {
+                chart.draw_series(std::iter::once(PathElement::new(
+                    vec![(e(i), e(j + 1)), (e(i + 1), e(j + 1))],
+                    red,
+                )))?;
+            }
+        }
+    }
+    root.present()?;
+    Ok(())
+}
+
+/// A value as a short axis label (3 significant digits).
+fn short(v: &super::spec::Value) -> String {
+    match v.as_f64() {
+        Some(x) if x != 0.0 && (x.abs() >= 1e4 || x.abs() < 1e-2) => format!("{x:.2e}"),
+        Some(x) => format!("{}", (x * 1000.0).round() / 1000.0),
+        None => v.text(),
+    }
+}
