@@ -18,16 +18,24 @@ use crate::plots::{PlotResult, register_font};
 /// cannot be drawn is left out with a warning (the data files are the result).
 pub fn pictures(t: &Table, figure: Option<&str>, dir: &Path) -> Vec<String> {
     let mut files = Vec::new();
-    let numeric = |k: usize| t.rows.iter().all(|(_, r)| r.values[k].as_f64().is_some());
     if t.rows.is_empty() {
         return files;
     }
-    match t.sets.len() {
-        1 if numeric(0) => match line_plots(t, &dir.join("sweep.png")) {
+    // Keys given one value are constants of the sweep, not axes.
+    let varying: Vec<usize> = (0..t.sets.len())
+        .filter(|&k| {
+            t.rows
+                .iter()
+                .any(|(_, r)| r.values[k] != t.rows[0].1.values[k])
+        })
+        .collect();
+    let numeric = |k: usize| t.rows.iter().all(|(_, r)| r.values[k].as_f64().is_some());
+    match varying[..] {
+        [k] if numeric(k) => match line_plots(t, k, &dir.join("sweep.png")) {
             Ok(()) => files.push("sweep.png".to_string()),
             Err(e) => tracing::warn!("sweep.png not drawn: {e}"),
         },
-        2 => {
+        [kx, ky] => {
             let name = figure
                 .map(str::to_string)
                 .or_else(|| {
@@ -38,7 +46,7 @@ pub fn pictures(t: &Table, figure: Option<&str>, dir: &Path) -> Vec<String> {
                 })
                 .or_else(|| t.figures.first().cloned());
             if let Some(name) = name {
-                match heat_map(t, &name, &dir.join("sweep_map.png")) {
+                match heat_map(t, kx, ky, &name, &dir.join("sweep_map.png")) {
                     Ok(()) => files.push("sweep_map.png".to_string()),
                     Err(e) => tracing::warn!("sweep_map.png not drawn: {e}"),
                 }
@@ -72,15 +80,15 @@ fn panel_figures(t: &Table) -> Vec<String> {
         .collect()
 }
 
-fn line_plots(t: &Table, path: &Path) -> PlotResult {
+fn line_plots(t: &Table, k: usize, path: &Path) -> PlotResult {
     register_font();
     let figs = panel_figures(t);
     let cols = 2usize;
     let rows_n = figs.len().div_ceil(cols).max(1);
     let root = BitMapBackend::new(path, (1400, 360 * rows_n as u32 + 60)).into_drawing_area();
     root.fill(&WHITE)?;
-    let key = &t.sets[0].key;
-    let log_x = t.sets[0].values.is_log();
+    let key = &t.sets[k].key;
+    let log_x = t.sets[k].values.is_log();
     let root = root.titled(
         &format!("sweep over {key}: blue settled, red diverged, orange safe mode; dashed: predicted stability bound"),
         ("sans-serif", 22),
@@ -89,7 +97,7 @@ fn line_plots(t: &Table, path: &Path) -> PlotResult {
     let mut pts: Vec<(f64, &super::PointResult)> = t
         .rows
         .iter()
-        .filter_map(|(_, r)| Some((r.values[0].as_f64()?, *r)))
+        .filter_map(|(_, r)| Some((r.values[k].as_f64()?, *r)))
         .collect();
     pts.sort_by(|a, b| a.0.total_cmp(&b.0));
     let (x_lo, x_hi) = (pts[0].0, pts[pts.len() - 1].0);
@@ -123,7 +131,12 @@ fn line_plots(t: &Table, path: &Path) -> PlotResult {
             .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), v| {
                 (l.min(v.1), h.max(v.1))
             });
-        let pad = ((hi - lo) * 0.08).max(1e-9);
+        // A constant figure gets a readable band around it.
+        let pad = if hi - lo > 1e-12 * hi.abs().max(1.0) {
+            (hi - lo) * 0.08
+        } else {
+            (hi.abs() * 0.1).max(1.0)
+        };
         let (lo, hi) = (lo - pad, hi + pad);
         let mut b = ChartBuilder::on(panel);
         b.caption(name, ("sans-serif", 20))
@@ -166,7 +179,7 @@ fn line_plots(t: &Table, path: &Path) -> PlotResult {
     Ok(())
 }
 
-fn heat_map(t: &Table, figure: &str, path: &Path) -> PlotResult {
+fn heat_map(t: &Table, kx: usize, ky: usize, figure: &str, path: &Path) -> PlotResult {
     register_font();
     // The distinct values of each key, in sweep order (the grid's order).
     let distinct = |k: usize| {
@@ -185,13 +198,13 @@ fn heat_map(t: &Table, figure: &str, path: &Path) -> PlotResult {
         }
         v
     };
-    let (xs, ys) = (distinct(0), distinct(1));
+    let (xs, ys) = (distinct(kx), distinct(ky));
     let (nx, ny) = (xs.len() as i32, ys.len() as i32);
     let cell = |i: i32, j: i32| {
         t.rows
             .iter()
             .map(|(_, r)| *r)
-            .find(|r| r.values[0] == xs[i as usize] && r.values[1] == ys[j as usize])
+            .find(|r| r.values[kx] == xs[i as usize] && r.values[ky] == ys[j as usize])
     };
     let finite: Vec<f64> = t
         .rows
@@ -223,14 +236,17 @@ fn heat_map(t: &Table, figure: &str, path: &Path) -> PlotResult {
         .margin(20)
         .x_label_area_size(60)
         .y_label_area_size(110)
-        .build_cartesian_2d((0..nx).into_segmented(), (0..ny).into_segmented())?;
+        .build_cartesian_2d(
+            (0..nx - 1).into_segmented(),
+            (0..ny - 1).into_segmented(),
+        )?;
     let xs_l = xs.clone();
     let ys_l = ys.clone();
     chart
         .configure_mesh()
         .disable_mesh()
-        .x_desc(t.sets[0].key.as_str())
-        .y_desc(t.sets[1].key.as_str())
+        .x_desc(t.sets[kx].key.as_str())
+        .y_desc(t.sets[ky].key.as_str())
         .x_labels(nx as usize)
         .y_labels(ny as usize)
         .x_label_formatter(&move |v| match v {

@@ -96,7 +96,10 @@ impl Values {
                         i as f64 / (*n - 1) as f64
                     };
                     let v = if *log {
-                        (from.ln() + s * (to.ln() - from.ln())).exp()
+                        // To 12 significant digits: 1e5..1e9:5:log gives 1e6, not
+                        // 999999.9999999995, and the same bits on every machine.
+                        let v = (from.ln() + s * (to.ln() - from.ln())).exp();
+                        format!("{v:.11e}").parse().unwrap_or(v)
                     } else {
                         from + s * (to - from)
                     };
@@ -370,7 +373,7 @@ mod tests {
         let g: Vec<f64> = s.values.grid().iter().filter_map(Value::as_f64).collect();
         assert_eq!(g.len(), 5);
         assert_eq!((g[0], g[4]), (1e5, 1e9));
-        assert!((g[2] - 1e7).abs() < 1e-3, "{g:?}");
+        assert_eq!(g[2], 1e7, "{g:?}");
         let s = parse_set("plant.torque_delay_cycles=0,1,2").unwrap();
         assert_eq!(
             s.values.grid(),
