@@ -33,10 +33,23 @@ fn sweep(sb: &Sandbox, out: &str, args: &[&str]) -> (PathBuf, String) {
 fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
     let text = std::fs::read_to_string(path).expect("sweep.csv");
     let mut lines = text.lines();
+    // RFC 4180 cells: a quoted cell may hold commas and doubled quotes (the reason column).
     let split = |l: &str| {
-        // Cells are plain here except "reason", which may be quoted; it is never needed
-        // beyond the verdict column, which comes before it.
-        l.split(',').map(str::to_string).collect::<Vec<_>>()
+        let (mut cells, mut cur, mut quoted) = (Vec::new(), String::new(), false);
+        let mut chars = l.chars().peekable();
+        while let Some(c) = chars.next() {
+            match (c, quoted) {
+                ('"', true) if chars.peek() == Some(&'"') => {
+                    cur.push('"');
+                    chars.next();
+                }
+                ('"', _) => quoted = !quoted,
+                (',', false) => cells.push(std::mem::take(&mut cur)),
+                _ => cur.push(c),
+            }
+        }
+        cells.push(cur);
+        cells
     };
     let header = split(lines.next().expect("header"));
     (header, lines.map(split).collect())

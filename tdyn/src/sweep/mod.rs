@@ -123,6 +123,14 @@ fn lockstep_base(doc: &mut toml::Table) {
     }
 }
 
+/// Parses a point's text as both sides read it (unknown keys, wrong types), without the
+/// checks of the values.
+fn parse_both(file: &str, text: &str) -> Result<(), tdyn_controller::ConfigError> {
+    tdyn_scenario::parse_toml::<tdyn_controller::config::schema::ControllerFile>(file, text)?;
+    tdyn_scenario::parse_toml::<tdyn_plant_sim::config::PlantFile>(file, text)?;
+    Ok(())
+}
+
 /// Both sides' configurations of a point, or why it cannot run: `Err(BadInput)` for a
 /// configuration the scenario's own checks refuse (named by the key), `Ok(Err(..))` for one
 /// only the start-up stability check refuses (a verdict).
@@ -233,7 +241,7 @@ fn run_point(
     {
         verdict = Verdict::Diverged;
         reason = Some(format!(
-            "the contact force never settled: {name} = {rel:.3} (beyond {UNSETTLED_REL} of f_d), a sustained oscillation"
+            "the contact force never settled: {name} = {rel:.3} (beyond {UNSETTLED_REL} of f_d): a sustained oscillation"
         ));
     }
     Ok(PointResult {
@@ -276,19 +284,14 @@ pub fn run(args: &SweepArgs, stop: Arc<AtomicBool>) -> Result<SweepOutcome> {
     let mut base: toml::Table =
         toml::from_str(&text).map_err(|e| BadInput(format!("{file}: {e}")))?;
     lockstep_base(&mut base);
-    // Each key alone, with its first value: an unknown key or a wrong type is named here by
-    // the scenario's own message, before anything runs.
+    // Each key alone, with each of its grid's values: an unknown key or a wrong type is named
+    // here by the scenario's own parse message, before anything runs. (Values the checks
+    // refuse, which may depend on other keys, are found at their point.)
     for s in &sets {
-        let first = s
-            .values
-            .grid()
-            .into_iter()
-            .next()
-            .expect("a key has a value");
-        let t = point_text(&base, std::slice::from_ref(s), &[first])
-            .map_err(|m| BadInput(format!("--set {}: {m}", s.key)))?;
-        if let Err(e) = configure(&file, &t) {
-            return Err(BadInput(format!("--set {}: {e}", s.key)).into());
+        for v in s.values.grid() {
+            let t = point_text(&base, std::slice::from_ref(s), std::slice::from_ref(&v))
+                .map_err(|m| BadInput(format!("--set {}: {m}", s.key)))?;
+            parse_both(&file, &t).map_err(|e| BadInput(format!("--set {}: {e}", s.key)))?;
         }
     }
     let points = spec::points(&sets, sample)?;
