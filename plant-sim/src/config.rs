@@ -271,9 +271,9 @@ impl ValidatedPlant {
                     let scale: [f64; 2] =
                         per("mass_scale", &p.mass_scale, 2, "link", "1", check::positive)
                             .map_err(at)?;
-                    for i in 0..2 {
-                        arm.mass_kg[i] *= scale[i];
-                        arm.inertia_kgm2[i] *= scale[i];
+                    for (i, s) in scale.iter().enumerate() {
+                        arm.mass_kg[i] *= s;
+                        arm.inertia_kgm2[i] *= s;
                     }
                 }
                 let sim = SimConfig {
@@ -455,7 +455,7 @@ mod tests {
         let text =
             PAPER_SCENARIO.replacen("[plant.arm]", "mass_scale = [2.0, 0.0]\n\n[plant.arm]", 1);
         let e = ValidatedPlant::from_text("s.toml", &text).unwrap_err();
-        assert_eq!(e.key, "plant.mass_scale", "{e}");
+        assert_eq!(e.key, "plant.mass_scale[1]", "{e}");
         let text = PAPER_SCENARIO.replacen("[plant.arm]", "mass_scale = [2.0]\n\n[plant.arm]", 1);
         let e = ValidatedPlant::from_text("s.toml", &text).unwrap_err();
         assert_eq!(e.key, "plant.mass_scale", "{e}");

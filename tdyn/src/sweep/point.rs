@@ -188,7 +188,10 @@ pub fn run(ctrl: &Validated, plant: &ValidatedPlant) -> Result<Ran, String> {
         ));
     }
     let lim = &ctrl.limits;
-    if let Some(i) = (0..lim.dof).find(|&i| !(first_state.q_rad[i].abs() <= lim.q_rad[i])) {
+    if let Some(i) = (0..lim.dof).find(|&i| {
+        let q = first_state.q_rad[i];
+        q.abs() > lim.q_rad[i] || !q.is_finite()
+    }) {
         return Ok(refused(
             record,
             format!(
@@ -253,7 +256,6 @@ pub fn run(ctrl: &Validated, plant: &ValidatedPlant) -> Result<Ran, String> {
             flags: wire_flags,
             controller_id: CONTROLLER_ID,
             version: PROTOCOL_VERSION,
-            ..JointTorque::default()
         };
         record.rows.push(row(
             &out,
