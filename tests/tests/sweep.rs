@@ -170,6 +170,39 @@ fn a_diverging_point_is_labelled_diverged_and_agrees_with_the_prediction() {
 }
 
 #[test]
+fn a_configuration_the_start_up_check_refuses_is_labelled_refused() {
+    let sb = Sandbox::new("sweep-refused");
+    // H designed for 1e6 N/m checked against an expected 1e7 N/m with two cycles of delay:
+    // the controller refuses to start (its check uses controller.expected_environment); the
+    // plant's own 1e6 N/m keeps the prediction stable.
+    let (dir, _) = sweep(
+        &sb,
+        "r",
+        &[
+            "--set",
+            "controller.expected_environment.stiffness_n_per_m=1e6,1e7",
+            "--set",
+            "plant.torque_delay_cycles=2",
+        ],
+    );
+    let (header, rows) = read_csv(&dir.join("sweep.csv"));
+    assert_eq!(
+        cell(&header, &rows[0], "verdict"),
+        "settled",
+        "{:?}",
+        rows[0]
+    );
+    let r = &rows[1];
+    assert_eq!(cell(&header, r, "verdict"), "refused", "{r:?}");
+    assert!(
+        cell(&header, r, "reason").contains("controller.axes.z"),
+        "the reason is the check's message: {r:?}"
+    );
+    assert_eq!(cell(&header, r, "settled_error_before_n"), "", "{r:?}");
+    assert_eq!(cell(&header, r, "predicted_stable"), "true", "{r:?}");
+}
+
+#[test]
 fn bad_set_input_exits_2_naming_the_key() {
     let sb = Sandbox::new("sweep-bad");
     for (args, needle) in [

@@ -131,13 +131,14 @@ fn parse_both(file: &str, text: &str) -> Result<(), tdyn_controller::ConfigError
     Ok(())
 }
 
+/// Both sides' configurations of a point, or why the start-up check refuses it (with the
+/// configurations as they would be without the check, for the prediction).
+type Configured = Result<(Validated, ValidatedPlant), (String, (Validated, ValidatedPlant))>;
+
 /// Both sides' configurations of a point, or why it cannot run: `Err(BadInput)` for a
 /// configuration the scenario's own checks refuse (named by the key), `Ok(Err(..))` for one
 /// only the start-up stability check refuses (a verdict).
-fn configure(
-    file: &str,
-    text: &str,
-) -> Result<Result<(Validated, ValidatedPlant), String>, String> {
+fn configure(file: &str, text: &str) -> Result<Configured, String> {
     let plant = ValidatedPlant::from_text(file, text).map_err(|e| e.to_string())?;
     match Validated::from_text(file, text) {
         Ok(c) => Ok(Ok((c, plant))),
@@ -152,7 +153,7 @@ fn configure(
             }
             let lenient = toml::to_string(&doc).map_err(|e| e.to_string())?;
             match Validated::from_text(file, &lenient) {
-                Ok(_) => Ok(Err(e.to_string())),
+                Ok(c) => Ok(Err((e.to_string(), (c, plant)))),
                 Err(_) => Err(e.to_string()),
             }
         }
@@ -183,13 +184,13 @@ fn run_point(
 ) -> Result<PointResult, String> {
     let (ctrl, plant) = match configure(file, text)? {
         Ok(p) => p,
-        Err(why) => {
+        Err((why, (ctrl, plant))) => {
             return Ok(PointResult {
                 values,
                 figures: Vec::new(),
                 verdict: Verdict::Refused,
                 reason: Some(why),
-                prediction: None,
+                prediction: predict::predict(&ctrl, &plant)?,
                 sim_s: 0.0,
             });
         }
