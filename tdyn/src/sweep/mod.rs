@@ -363,6 +363,9 @@ pub fn run(args: &SweepArgs, stop: Arc<AtomicBool>) -> Result<SweepOutcome> {
                 last = Instant::now();
             }
         }
+        if stop.load(Ordering::Relaxed) {
+            eprintln!("\nstopping: finishing the points under way, then writing what finished ...");
+        }
     });
     if !args.quiet {
         eprintln!(

@@ -45,7 +45,16 @@ pub fn pictures(t: &Table, figure: Option<&str>, dir: &Path) -> Vec<String> {
                         .cloned()
                 })
                 .or_else(|| t.figures.first().cloned());
-            if let Some(name) = name {
+            if let Some(name) = name.filter(|n| {
+                let known = t.figures.contains(n);
+                if !known {
+                    tracing::warn!(
+                        "--figure {n}: no such figure; sweep.csv has {}; sweep_map.png not drawn",
+                        t.figures.join(", ")
+                    );
+                }
+                known
+            }) {
                 match heat_map(t, kx, ky, &name, &dir.join("sweep_map.png")) {
                     Ok(()) => files.push("sweep_map.png".to_string()),
                     Err(e) => tracing::warn!("sweep_map.png not drawn: {e}"),
