@@ -38,6 +38,7 @@ import signal
 import sys
 import time
 import tomllib
+import xml.etree.ElementTree as ET
 
 import mujoco
 import numpy as np
@@ -96,6 +97,62 @@ class Environment:
         f = self.c * zd + self.k * pen
         return f if f < 0.0 else 0.0
 
+    def free(self, p):
+        """Whether the point ``p`` is certainly off the surface (above it, or beside it)."""
+        return p[2] >= self.z_top or not (self.y_min <= p[1] <= self.y_max)
+
+    def force(self, p, v):
+        """The tool's force on the environment [N] (world axes) at ``p`` moving at ``v``."""
+        return (0.0, 0.0, self.force_z(float(p[1]), float(p[2]), float(v[2])))
+
+    @property
+    def needs_speed(self):
+        return self.c != 0.0
+
+
+class Plane:
+    """plant-sim's stiff, frictionless plane of a URDF arm (``[plant.table]``, SPEC section 6):
+    ``n . x = height_m``, ``n`` out of the plane into free space. With the tool point's depth
+    ``delta = height - n . p > 0`` the plane pushes along ``n`` with ``lambda = K delta + C
+    delta_rate`` (``delta_rate = -n . v``), never pulling (``lambda >= 0``); the tool's force on
+    the plane is ``-lambda n`` and its moment about the tool point is zero (a point contact
+    there), so pressing down on a table gives ``f_z < 0``."""
+
+    def __init__(self, table):
+        if table.get("profile") is not None:
+            raise SystemExit(
+                "tdyn_mujoco: [plant.table] profile is not supported by this bridge (a flat plane "
+                "only); drop [plant.table.profile] or run plant-sim"
+            )
+        n = np.array(table["normal"], dtype=float)
+        norm = float(np.linalg.norm(n))
+        if not norm > 1e-9:
+            raise SystemExit(f"tdyn_mujoco: [plant.table] normal is {table['normal']}, a zero vector; give a direction")
+        self.n = n / norm
+        self.height = float(table["height_m"])
+        self.k = float(table["stiffness_n_per_m"])
+        self.c = float(table.get("damping_ns_per_m", 0.0))
+        if self.k < 0.0 or self.c < 0.0:
+            raise SystemExit("tdyn_mujoco: [plant.table] stiffness_n_per_m and damping_ns_per_m must be >= 0")
+
+    def free(self, p):
+        """Whether the point ``p`` is above the plane (no force, whatever its speed)."""
+        return self.height - float(self.n @ p) <= 0.0
+
+    def force(self, p, v):
+        """The tool's force on the plane [N] (world axes) at point ``p`` moving at ``v``."""
+        depth = self.height - float(self.n @ p)
+        if depth <= 0.0:
+            return (0.0, 0.0, 0.0)
+        lam = self.k * depth - self.c * float(self.n @ v)
+        if lam <= 0.0:
+            return (0.0, 0.0, 0.0)
+        return tuple(float(-lam * c) for c in self.n)
+
+    @property
+    def needs_speed(self):
+        return self.c != 0.0
+
 
 def fix_inertias(spec):
     """MuJoCo needs positive principal inertias; a slender rod has none about its axis
@@ -115,16 +172,126 @@ def fix_inertias(spec):
         body.fullinertia = [full[0, 0], full[1, 1], full[2, 2], full[0, 1], full[0, 2], full[1, 2]]
 
 
-def load_model(path, tool, timestep, gravity, surface=None):
-    """The MJCF or URDF model at ``path`` with a site named "tool" at the tool point
-    (``tool``: a site, else a body whose origin is the tool point), RK4 at ``timestep``.
-    ``surface``: (environment, sphere radius) to add MuJoCo's own contact."""
-    spec = mujoco.MjSpec.from_file(str(path))
+MOVING = ("revolute", "continuous", "prismatic")
+
+
+def chain_urdf(path, base_link, tool_link):
+    """The URDF at ``path`` as tdyn-model's ``UrdfArm`` reads it (model/src/urdf_arm.rs), for
+    MuJoCo: the joints on the path from ``base_link`` to ``tool_link`` are the arm's; every
+    other joint is locked at 0 (made fixed: a gripper's fingers, joints above the base), so
+    its links are folded in with their mass; ``<dynamics>`` (damping, friction) is dropped, as
+    tdyn ignores it (the scenario's ``friction_nms_per_rad`` is applied instead), and so are
+    ``<mimic>``, ``<visual>`` and ``<collision>`` (no meshes are needed, and the only contact
+    is the bridge's plane). Returns the URDF text and the arm's joint names, base to tool."""
+    root = ET.parse(path).getroot()
+    links = {l.get("name") for l in root.findall("link")}
+    for name, key in ((base_link, "base_link"), (tool_link, "tool_link")):
+        if name not in links:
+            raise SystemExit(f"tdyn_mujoco: [plant.arm] {key} = {name!r} is not a link of {path} (links: {sorted(links)})")
+    parent_joint = {j.find("child").get("link"): j for j in root.findall("joint")}
+    path_joints = []
+    link = tool_link
+    while link != base_link:
+        j = parent_joint.get(link)
+        if j is None:
+            raise SystemExit(f"tdyn_mujoco: [plant.arm] tool_link {tool_link!r} is not below base_link {base_link!r} in {path}")
+        path_joints.append(j)
+        link = j.find("parent").get("link")
+    on_path = {id(j) for j in path_joints}
+    for j in root.findall("joint"):
+        if j.get("type") in MOVING and id(j) not in on_path:
+            j.set("type", "fixed")
+        for tag in ("dynamics", "mimic"):
+            for e in j.findall(tag):
+                j.remove(e)
+    for l in root.findall("link"):
+        for tag in ("visual", "collision"):
+            for e in l.findall(tag):
+                l.remove(e)
+    for tag in ("transmission", "gazebo"):
+        for e in root.findall(tag):
+            root.remove(e)
+    names = [j.get("name") for j in reversed(path_joints) if j.get("type") in MOVING]
+    return ET.tostring(root, encoding="unicode"), names
+
+
+def rpy_quat(rpy):
+    """URDF roll-pitch-yaw (R = Rz(yaw) Ry(pitch) Rx(roll)) as MuJoCo's quaternion (w, x, y, z)."""
+    r, p, y = (0.5 * v for v in rpy)
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
+
+
+def per_joint(arm, key, names, default):
+    """A per-joint array of ``[plant.arm]`` (empty or absent: ``default`` for every joint)."""
+    values = arm.get(key, [])
+    if not values:
+        return [default] * len(names)
+    if len(values) != len(names):
+        raise SystemExit(f"tdyn_mujoco: [plant.arm] {key} has {len(values)} entries for {len(names)} joints ({', '.join(names)})")
+    return [float(v) for v in values]
+
+
+def urdf_arm_spec(arm, folder, model_path=None):
+    """The MjSpec of a scenario's URDF arm (``[plant.arm]`` with ``urdf``), as plant-sim builds
+    its truth: the chain's joints, ``armature_kgm2`` on the joints, ``friction_nms_per_rad`` as
+    viscous joint damping (``bias += friction qd``), ``mass_scale`` on the mass and inertia of
+    what each joint moves, the base mount. Returns (spec, joint names)."""
+    path = pathlib.Path(model_path) if model_path else (folder / arm["urdf"])
+    text, names = chain_urdf(path, arm["base_link"], arm["tool_link"])
+    spec = mujoco.MjSpec.from_string(text)
+    armature = per_joint(arm, "armature_kgm2", names, 0.0)
+    friction = per_joint(arm, "friction_nms_per_rad", names, 0.0)
+    scale = per_joint(arm, "mass_scale", names, 1.0)
+    joints = {j.name: j for j in spec.joints}
+    for i, name in enumerate(names):
+        joints[name].armature = armature[i]
+        joints[name].damping = [friction[i], 0.0, 0.0]  # linear (viscous) term only
+        joints[name].frictionloss = 0.0
+    if any(s != 1.0 for s in scale):
+        index = {name: i for i, name in enumerate(names)}
+        for body in spec.bodies:
+            # The body's mass belongs to the nearest arm joint at or above it.
+            b, k = body, None
+            while b is not None and k is None:
+                k = next((index[j.name] for j in b.joints if j.name in index), None)
+                b = b.parent if b.name != "world" else None
+            if k is None or scale[k] == 1.0:
+                continue
+            body.mass *= scale[k]
+            if np.isnan(body.fullinertia[0]):
+                body.inertia = [v * scale[k] for v in body.inertia]
+            else:
+                body.fullinertia = [v * scale[k] for v in body.fullinertia]
+    xyz, rpy = arm.get("base_xyz_m", [0.0, 0.0, 0.0]), arm.get("base_rpy_rad", [0.0, 0.0, 0.0])
+    if any(v != 0.0 for v in list(xyz) + list(rpy)):
+        # The URDF root's links hang off the world body: move them all by the mount.
+        mount = np.array(rpy_quat(rpy))
+        for body in spec.worldbody.bodies:
+            pos, quat = np.zeros(3), np.zeros(4)
+            mujoco.mju_rotVecQuat(pos, np.array(body.pos, dtype=float), mount)
+            mujoco.mju_mulQuat(quat, mount, np.array(body.quat, dtype=float))
+            body.pos = pos + np.array(xyz, dtype=float)
+            body.quat = quat
+    # plant-sim enforces no joint limit (the controller's watchdog watches them).
+    for j in spec.joints:
+        j.limited = mujoco.mjtLimited.mjLIMITED_FALSE
+    return spec, names
+
+
+def load_model(path, tool, timestep, gravity, surface=None, spec=None):
+    """The MJCF or URDF model at ``path`` (or ``spec``, already built) with a site named
+    "tool" at the tool point (``tool``: a site, else a body whose origin is the tool point),
+    RK4 at ``timestep``, ``gravity`` in world axes [m/s^2]. ``surface``: (environment, sphere
+    radius) to add MuJoCo's own contact."""
+    if spec is None:
+        spec = mujoco.MjSpec.from_file(str(path))
     spec.compiler.fusestatic = False  # keep a URDF's fixed tool link as a body
     fix_inertias(spec)
     spec.option.timestep = timestep
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_RK4
-    spec.option.gravity = [0.0, 0.0, -gravity]
+    spec.option.gravity = list(gravity)
     sites = {s.name: s for s in spec.sites}
     bodies = {b.name: b for b in spec.bodies}
     if tool in sites:
@@ -207,20 +374,20 @@ class Plant:
         mujoco.mj_forward(self.m, self.d)
 
     def passive(self, m, d):
-        """mjcb_passive: the paper's surface pushes back with -f at the tool point (MuJoCo
-        turns it into joint forces, J^T (-f)). Runs at every RK4 stage: kept lean, and
-        free space costs one comparison."""
+        """mjcb_passive: the environment pushes back with -f at the tool point (MuJoCo turns
+        it into joint forces, J^T (-f)). Runs at every RK4 stage: kept lean, and free space
+        costs one test."""
         x = d.site_xpos[self.site]
-        y, z = float(x[1]), float(x[2])
-        if z >= self.env.z_top or not (self.env.y_min <= y <= self.env.y_max):
+        if self.env.free(x):
             return
-        zd = 0.0
-        if self.env.c != 0.0:
+        v = self.zero3
+        if self.env.needs_speed:
             mujoco.mj_jacSite(m, d, self.jacp, None, self.site)
-            zd = float(self.jacp[2] @ d.qvel)
-        fz = self.env.force_z(y, z, zd)
-        if fz != 0.0:
-            self.push[2] = -fz
+            v = self.jacp @ d.qvel
+        f = self.env.force(x, v)
+        if f != (0.0, 0.0, 0.0):
+            self.push[:] = f
+            np.negative(self.push, out=self.push)
             mujoco.mj_applyFT(m, d, self.push, self.zero3, x, self.tool_body, d.qfrc_passive)
 
     def place_surface(self):
@@ -275,16 +442,18 @@ class Plant:
         mujoco.mju_zero(d.qvel)
 
     def reading(self):
-        """q, qd, the sensed force (world axes, the tool on the environment), in contact."""
+        """q, qd, the sensed force (world axes, the tool on the environment; its moment
+        about the tool point is zero, a point contact there), in contact."""
         m, d = self.m, self.d
         if self.contact == "mujoco":
             self.place_surface()
         mujoco.mj_forward(m, d)
         x = d.site_xpos[self.site]
-        if self.contact == "bridge":
+        if self.env is None:
+            f = (0.0, 0.0, 0.0)
+        elif self.contact == "bridge":
             mujoco.mj_jacSite(m, d, self.jacp, None, self.site)
-            fz = self.env.force_z(x[1], x[2], float(self.jacp[2] @ d.qvel))
-            f = (0.0, 0.0, fz)
+            f = self.env.force(x, self.jacp @ d.qvel)
         else:
             total = np.zeros(3)
             for i in range(d.ncon):
@@ -297,7 +466,7 @@ class Plant:
                 world = c.frame.reshape(3, 3).T @ self.force[:3]
                 total += world if c.geom2 == self.surface else -world
             f = tuple(float(v) for v in total)
-        return list(d.qpos), list(d.qvel), f, f[2] < 0.0
+        return list(d.qpos), list(d.qvel), f, f != (0.0, 0.0, 0.0)
 
     def step(self, tau, substeps):
         """One period under a constant torque."""
@@ -318,11 +487,14 @@ def main(argv=None):
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenario", default=str(REPO / "deploy" / "scenarios" / "paper.toml"),
                     help="scenario file; its [plant] table gives rates, start, environment, limits")
-    ap.add_argument("--model", default=str(HERE / "paper_arm.xml"), help="MJCF or URDF of the arm")
+    ap.add_argument("--model", default=None,
+                    help="MJCF or URDF of the arm (default: a URDF arm's [plant.arm] urdf, else the "
+                         "paper arm's paper_arm.xml)")
     ap.add_argument("--tool", default=None,
                     help='site or body of the tool point (default: "tip")')
     ap.add_argument("--q0", default=None,
-                    help="start joint angles, comma-separated [rad] (default: [plant.start] by planar IK)")
+                    help="start joint angles, comma-separated [rad] (default: [plant] start_q_rad of a "
+                         "URDF arm, else [plant.start] by planar IK)")
     ap.add_argument("--contact", choices=["bridge", "mujoco"], default="bridge")
     ap.add_argument("--tip-radius", type=float, default=0.005, help="--contact mujoco: sphere radius [m]")
     ap.add_argument("--solref", default=None,
@@ -344,19 +516,43 @@ def main(argv=None):
         plant = tomllib.load(f)["plant"]
     period_s = plant["period_s"]
     substeps = plant["substeps"]
-    env = Environment(plant["environment"])
     arm = plant["arm"]
-    model = load_model(args.model, args.tool or "tip", period_s / substeps, arm["gravity_mps2"],
-                       (env, args.tip_radius) if args.contact == "mujoco" else None)
+    timestep = period_s / substeps
+    if "urdf" in arm:
+        # A URDF arm as plant-sim runs it: the chain of [plant.arm], its start_q_rad, the
+        # stiff plane of [plant.table] (none: free space), a 6-axis sensor.
+        if args.contact != "bridge":
+            raise SystemExit("tdyn_mujoco: --contact mujoco is for the paper's surface ([plant.environment]); "
+                             "a URDF arm's [plant.table] is applied by the bridge (--contact bridge)")
+        if args.tool:
+            raise SystemExit("tdyn_mujoco: a URDF arm's tool point is [plant.arm] tool_link; drop --tool")
+        table = plant.get("table")
+        env = Plane(table) if table is not None else None
+        spec, names = urdf_arm_spec(arm, pathlib.Path(args.scenario).resolve().parent, args.model)
+        model = load_model(args.model or arm["urdf"], arm["tool_link"], timestep,
+                           arm.get("gravity_mps2", [0.0, 0.0, -9.81]), spec=spec)
+        got = [model.joint(i).name for i in range(model.njnt)]
+        if got != names:
+            raise SystemExit(f"tdyn_mujoco: MuJoCo's joints {got} are not the chain's {names}")
+        if "start_q_rad" not in plant:
+            raise SystemExit("tdyn_mujoco: [plant] start_q_rad is missing: give the URDF arm's start pose")
+        q0 = [float(v) for v in plant["start_q_rad"]]
+        force_components = 6
+    else:
+        env = Environment(plant["environment"])
+        model = load_model(args.model or HERE / "paper_arm.xml", args.tool or "tip", timestep,
+                           [0.0, 0.0, -arm["gravity_mps2"]],
+                           (env, args.tip_radius) if args.contact == "mujoco" else None)
+        if model.nv == 2:
+            l1, l2 = arm["link_length_m"]
+            q0 = planar_ik(plant["start"]["tip_m"], plant["start"].get("elbow", "up"), l1, l2)
+        elif not args.q0:
+            raise SystemExit(f"tdyn_mujoco: {args.model} has {model.nv} joints: give --q0")
+        force_components = 3
     if args.q0:
         q0 = [float(v) for v in args.q0.split(",")]
-    elif model.nv == 2:
-        l1, l2 = arm["link_length_m"]
-        q0 = planar_ik(plant["start"]["tip_m"], plant["start"].get("elbow", "up"), l1, l2)
-    else:
-        raise SystemExit(f"tdyn_mujoco: {args.model} has {model.nv} joints: give --q0")
     if len(q0) != model.nv:
-        raise SystemExit(f"tdyn_mujoco: --q0 has {len(q0)} angles for {model.nv} joints")
+        raise SystemExit(f"tdyn_mujoco: the start pose has {len(q0)} angles for {model.nv} joints")
     def numbers(text, n, what):
         values = [float(v) for v in text.split(",")]
         if len(values) != n:
@@ -368,7 +564,7 @@ def main(argv=None):
     if (solref or solimp) and args.contact != "mujoco":
         raise SystemExit("tdyn_mujoco: --solref and --solimp set MuJoCo's contact: use them with --contact mujoco")
     p = Plant(model, env, args.contact, q0, solref, solimp)
-    if args.contact == "bridge":
+    if args.contact == "bridge" and env is not None:
         mujoco.set_mjcb_passive(p.passive)
 
     lockstep = (args.clock or plant.get("clock", "realtime")) == "lockstep"
@@ -384,6 +580,7 @@ def main(argv=None):
         tau_max_nm=b["tau_max_nm"],
         tau_rate_max_nm_per_s=b["tau_rate_max_nm_per_s"],
         simulated=True,
+        force_components=force_components,
         library=args.lib,
     )
     stop = []
@@ -397,7 +594,7 @@ def main(argv=None):
     k = 0
     while not stop and (args.cycles == 0 or k < args.cycles):
         q, qd, f, touching = p.reading()
-        bridge.publish(q, qd, force_n=f, plant_flags=tdyn_bridge.PLANT_IN_CONTACT if touching else 0)
+        bridge.publish(q, qd, force_n=f, moment_nm=(0.0, 0.0, 0.0), plant_flags=tdyn_bridge.PLANT_IN_CONTACT if touching else 0)
         if lockstep:
             cmd = None
             while cmd is None and not stop:
