@@ -11,11 +11,12 @@
 
 mod bridge_common;
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use bridge_common::{
-    F_D_N, RUN_TIMEOUT, assert_matches_plant_sim, bridge_lib_dir, record_figures, workspace,
+    F_D_N, RUN_TIMEOUT, assert_matches_plant_sim, bridge_lib_dir, record_figures,
+    record_figures_of, workspace,
 };
 use serde_json::Value;
 use tdyn_tests::{Sandbox, run_with_timeout};
@@ -44,17 +45,25 @@ fn python() -> Option<PathBuf> {
     None
 }
 
-/// Runs the MuJoCo bridge with `args` and the controller; returns the figures of the
-/// controller's record and the bridge's summary.
-fn run(py: &PathBuf, test: &str, args: &[&str]) -> (Value, Value) {
+/// Runs the MuJoCo bridge with `args` and the controller on the paper scenario; returns the
+/// figures of the controller's record and the bridge's summary.
+fn run(py: &Path, test: &str, args: &[&str]) -> (Value, Value) {
     // The reference first: it runs a loop of its own.
     bridge_common::plant_sim_figures();
+    run_on(py, test, None, args)
+}
+
+/// [`run`] on `scenario` (bridge, controller and figures; default: the paper scenario).
+fn run_on(py: &Path, test: &str, scenario: Option<&Path>, args: &[&str]) -> (Value, Value) {
     let _one = bridge_common::one_loop_at_a_time();
     let sb = Sandbox::new(test);
     let summary = sb.dir.join("bridge.json");
     let mut bridge = Command::new(py);
+    bridge.arg(workspace().join("bridges/mujoco/tdyn_mujoco.py"));
+    if let Some(s) = scenario {
+        bridge.arg("--scenario").arg(s);
+    }
     bridge
-        .arg(workspace().join("bridges/mujoco/tdyn_mujoco.py"))
         .args(args)
         .arg("--until-released")
         .arg("--summary")
@@ -71,6 +80,9 @@ fn run(py: &PathBuf, test: &str, args: &[&str]) -> (Value, Value) {
     let record = sb.dir.join("record.bin");
     let mut ctrl = sb.command("controller");
     ctrl.arg("--record").arg(&record);
+    if let Some(s) = scenario {
+        ctrl.arg("--scenario").arg(s);
+    }
     let out = run_with_timeout(ctrl, RUN_TIMEOUT);
     assert!(
         out.status.success(),
@@ -90,7 +102,11 @@ fn run(py: &PathBuf, test: &str, args: &[&str]) -> (Value, Value) {
         summary["controller_released"], true,
         "the final command came: {summary}"
     );
-    (record_figures(&sb, &record), summary)
+    let figures = match scenario {
+        None => record_figures(&sb, &record),
+        Some(_) => record_figures_of(&sb, &record, scenario),
+    };
+    (figures, summary)
 }
 
 #[test]

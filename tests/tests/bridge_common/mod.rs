@@ -50,29 +50,43 @@ pub fn bridge_lib_dir() -> PathBuf {
 /// (computed once per test binary; call it without holding [`one_loop_at_a_time`]).
 pub fn plant_sim_figures() -> &'static Value {
     static FIGURES: OnceLock<Value> = OnceLock::new();
-    FIGURES.get_or_init(|| {
-        let _one = one_loop_at_a_time();
-        let sb = Sandbox::new("bridge_reference");
-        let out = sb.dir.join("out");
-        let mut cmd = sb.command("tdyn");
-        cmd.args(["run", "--plant-clock", "lockstep", "--quiet", "--out"])
-            .arg(&out);
-        let o = run_with_timeout(cmd, RUN_TIMEOUT);
-        assert!(
-            o.status.success(),
-            "tdyn run: {}",
-            String::from_utf8_lossy(&o.stderr)
-        );
-        let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
-        let summary: Value = serde_json::from_str(&text).expect("summary.json is JSON");
-        summary["physics"].clone()
-    })
+    FIGURES.get_or_init(|| plant_sim_summary("bridge_reference", None)["physics"].clone())
+}
+
+/// The `summary.json` of `tdyn run` in lockstep on `scenario` (default: the paper's), the
+/// reference a bridge's run is held against; call it without holding [`one_loop_at_a_time`].
+pub fn plant_sim_summary(test: &str, scenario: Option<&Path>) -> Value {
+    let _one = one_loop_at_a_time();
+    let sb = Sandbox::new(test);
+    let out = sb.dir.join("out");
+    let mut cmd = sb.command("tdyn");
+    cmd.args(["run", "--plant-clock", "lockstep", "--quiet", "--out"])
+        .arg(&out);
+    if let Some(s) = scenario {
+        cmd.arg("--scenario").arg(s);
+    }
+    let o = run_with_timeout(cmd, RUN_TIMEOUT);
+    assert!(
+        o.status.success(),
+        "tdyn run: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
+    serde_json::from_str(&text).expect("summary.json is JSON")
 }
 
 /// `tdyn record-figures` of a controller record: `{physics, rows, completed_in_run, ...}`.
 pub fn record_figures(sb: &Sandbox, record: &Path) -> Value {
+    record_figures_of(sb, record, None)
+}
+
+/// [`record_figures`] of a run on `scenario` (default: the built-in paper scenario).
+pub fn record_figures_of(sb: &Sandbox, record: &Path, scenario: Option<&Path>) -> Value {
     let mut cmd = sb.command("tdyn");
     cmd.args(["record-figures", "--record"]).arg(record);
+    if let Some(s) = scenario {
+        cmd.arg("--scenario").arg(s);
+    }
     let o = run_with_timeout(cmd, RUN_TIMEOUT);
     assert!(
         o.status.success(),
