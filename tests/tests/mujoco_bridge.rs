@@ -4,6 +4,8 @@
 //! reproduces plant-sim's figures within 2 % of f_d, 1 ms and 1 mm, from its MJCF and from
 //! its URDF, with the bridge's stiff surface and with MuJoCo's own contact; MuJoCo's default
 //! soft contact still lets the force settle at f_d; in real time the task runs to its end.
+//! The Franka Panda from its URDF (7 joints, a 6-axis sensor) on `panda_press.toml` gives
+//! plant-sim's lockstep arm figures to rounding (1e-6 N, 1e-9 m and rad).
 //!
 //! Needs a Python with `mujoco` and `numpy`: `$TDYN_BRIDGE_PYTHON`, else the virtual
 //! environment `.ci/run` makes in `target/bridges-venv`. Without one the tests say so and
@@ -201,4 +203,110 @@ fn mujoco_bridge_in_real_time_runs_the_task_to_its_end() {
         summary["controller_commands"].as_u64().unwrap() > 0,
         "{summary}"
     );
+}
+
+/// The Panda press figures compared with plant-sim's: (key, what, bound, unit). Both plants
+/// integrate `M qdd + bias = tau - J^T w` with classical RK4 at the same step under the same
+/// held torque, against the same plane, so they differ only by the rounding of two
+/// implementations of the rigid-body terms (MuJoCo's and tdyn-model's, ~1e-15 relative): the
+/// first run here agreed to 4e-10 N, 4e-15 m and 6e-14 rad. The bounds leave three orders of
+/// magnitude of margin for other compilers and libms and still catch a small difference in
+/// the physics: the URDF's 0.003 N m s/rad joint damping, left in MuJoCo, moved the impact
+/// peak by 0.03 N, the slide's force error by 3e-3 N, its tangential error by 7e-6 m and its
+/// orientation error by 2e-5 rad.
+const PANDA_FIGURES: [(&str, &str, f64, &str); 12] = [
+    ("contact_s", "first contact", 1e-9, "s"),
+    ("impact_peak_n", "impact peak", 1e-6, "N"),
+    (
+        "settled_error_before_n",
+        "settled force error before the slide",
+        1e-6,
+        "N",
+    ),
+    (
+        "slide_worst_error_n",
+        "worst force error on the slide",
+        1e-6,
+        "N",
+    ),
+    (
+        "settled_error_after_n",
+        "settled force error after the slide",
+        1e-6,
+        "N",
+    ),
+    ("force_after_liftoff_n", "force after lift-off", 1e-6, "N"),
+    ("final_height_m", "final tool height", 1e-9, "m"),
+    (
+        "tangential_error_slide_m",
+        "tangential error on the slide",
+        1e-9,
+        "m",
+    ),
+    (
+        "orientation_error_max_rad",
+        "largest orientation error",
+        1e-9,
+        "rad",
+    ),
+    (
+        "orientation_error_slide_rad",
+        "orientation error on the slide",
+        1e-9,
+        "rad",
+    ),
+    (
+        "null_space_drift_end_rad",
+        "null-space drift at the end",
+        1e-9,
+        "rad",
+    ),
+    ("self_motion_max_rad", "largest self-motion", 1e-9, "rad"),
+];
+
+#[test]
+fn mujoco_bridge_runs_the_panda_press_from_its_urdf_as_plant_sim_does() {
+    let Some(py) = python() else { return };
+    let scenario = workspace().join("deploy/scenarios/panda_press.toml");
+    let reference = bridge_common::plant_sim_summary("panda_reference", Some(&scenario));
+    let reference = &reference["arm"];
+    let (figures, summary) = run_on(
+        &py,
+        "mujoco_panda",
+        Some(&scenario),
+        &["--clock", "lockstep"],
+    );
+    assert_eq!(summary["missed_torques"], 0, "{summary}");
+    assert_eq!(figures["rows"], 6000);
+    assert_eq!(figures["completed_in_run"], true, "{figures}");
+    assert_eq!(figures["safe_entries"], 0, "{figures}");
+    let got = &figures["arm"];
+    assert_eq!(got["dof"], 7, "{got}");
+    eprintln!(
+        "Panda press, lockstep: figure, plant-sim, MuJoCo (URDF, the bridge's plane), difference (bound)"
+    );
+    let mut failures = Vec::new();
+    for (key, what, bound, unit) in PANDA_FIGURES {
+        let r = reference[key]
+            .as_f64()
+            .unwrap_or_else(|| panic!("plant-sim has no {key}: {reference}"));
+        let g = got[key]
+            .as_f64()
+            .unwrap_or_else(|| panic!("MuJoCo's run has no {key}: {got}"));
+        let diff = (g - r).abs();
+        eprintln!("  {what:38} {r:>16.9} {g:>16.9} {diff:>10.3e} ({bound} {unit})");
+        if diff > bound {
+            failures.push(format!(
+                "{what}: {g} vs plant-sim's {r} ({unit}), off by {diff:e} > {bound}"
+            ));
+        }
+    }
+    assert!(
+        failures.is_empty(),
+        "the MuJoCo Panda does not reproduce plant-sim's figures:\n{}",
+        failures.join("\n")
+    );
+    // The task was done: pressed with f_d and lifted back into free space.
+    assert!(reference["settled_error_before_n"].as_f64().unwrap() < 0.02 * 20.0);
+    assert_eq!(got["force_after_liftoff_n"].as_f64(), Some(0.0), "{got}");
 }
