@@ -20,6 +20,16 @@ The environment, from the scenario's ``[plant.environment]``:
   would (impedance at its minimum, the direct ``solref`` scaled by MuJoCo's own constraint
   inertia); ``--solref 0.02,1`` takes MuJoCo's default soft contact instead.
 
+A scenario whose ``[plant.arm]`` names a ``urdf`` (the Franka Panda of
+``deploy/scenarios/panda_press.toml``) runs that arm as plant-sim does (SPEC section 6): the
+chain from ``base_link`` to ``tool_link`` (every other joint locked at 0, the URDF's
+``<dynamics>`` ignored as tdyn-model ignores it; ``armature_kgm2``, ``friction_nms_per_rad``,
+``mass_scale``, ``gravity_mps2``, the base mount from the table), no joint limits, the start
+pose ``[plant] start_q_rad``, and the stiff frictionless plane of ``[plant.table]``, applied by
+the bridge at every RK4 stage (``lambda = K delta - C n . v >= 0`` along its normal ``n``). Its
+force sensor has 6 components: the force and the moment (zero: a point contact at the tool
+point) about the tool point, world axes.
+
 The sensed force is published with the project's convention: the force the tool exerts ON
 the environment, world axes (pressing down gives ``f_z < 0``).
 
@@ -27,6 +37,10 @@ Run (after ``cargo build --release``)::
 
     python3 bridges/mujoco/tdyn_mujoco.py --prefix robot1 --clock lockstep &
     target/release/controller --prefix robot1 --record /tmp/r.bin
+
+    S=deploy/scenarios/panda_press.toml
+    python3 bridges/mujoco/tdyn_mujoco.py --scenario $S --prefix robot1 --clock lockstep &
+    target/release/controller --scenario $S --prefix robot1 --record /tmp/r.bin
 """
 
 import argparse
