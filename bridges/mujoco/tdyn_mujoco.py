@@ -192,9 +192,10 @@ MOVING = ("revolute", "continuous", "prismatic")
 def chain_urdf(path, base_link, tool_link):
     """The URDF at ``path`` as tdyn-model's ``UrdfArm`` reads it (model/src/urdf_arm.rs), for
     MuJoCo: the joints on the path from ``base_link`` to ``tool_link`` are the arm's; every
-    other joint is locked at 0 (made fixed: a gripper's fingers, joints above the base), so
-    its links are folded in with their mass; ``<dynamics>`` (damping, friction) is dropped, as
-    tdyn ignores it (the scenario's ``friction_nms_per_rad`` is applied instead), and so are
+    other joint, of any type, is locked at 0 (made fixed: a gripper's fingers, joints above the
+    base), so its links are folded in with their mass; ``<dynamics>`` (damping, friction) is
+    dropped, as tdyn ignores it (the scenario's ``friction_nms_per_rad`` is applied instead),
+    and so are
     ``<mimic>``, ``<visual>`` and ``<collision>`` (no meshes are needed, and the only contact
     is the bridge's plane). Returns the URDF text and the arm's joint names, base to tool."""
     root = ET.parse(path).getroot()
@@ -213,7 +214,7 @@ def chain_urdf(path, base_link, tool_link):
         link = j.find("parent").get("link")
     on_path = {id(j) for j in path_joints}
     for j in root.findall("joint"):
-        if j.get("type") in MOVING and id(j) not in on_path:
+        if j.get("type") != "fixed" and id(j) not in on_path:
             j.set("type", "fixed")
         for tag in ("dynamics", "mimic"):
             for e in j.findall(tag):
