@@ -117,7 +117,7 @@ class Environment:
 
     def force(self, p, v):
         """The tool's force on the environment [N] (world axes) at ``p`` moving at ``v``."""
-        return (0.0, 0.0, self.force_z(float(p[1]), float(p[2]), float(v[2])))
+        return (0.0, 0.0, self.force_z(p[1], p[2], v[2]))
 
     @property
     def needs_speed(self):
@@ -142,7 +142,7 @@ class Plane:
         norm = float(np.linalg.norm(n))
         if not norm > 1e-9:
             raise SystemExit(f"tdyn_mujoco: [plant.table] normal is {table['normal']}, a zero vector; give a direction")
-        self.n = n / norm
+        self.n = [float(c) for c in n / norm]
         self.height = float(table["height_m"])
         self.k = float(table["stiffness_n_per_m"])
         self.c = float(table.get("damping_ns_per_m", 0.0))
@@ -151,17 +151,19 @@ class Plane:
 
     def free(self, p):
         """Whether the point ``p`` is above the plane (no force, whatever its speed)."""
-        return self.height - float(self.n @ p) <= 0.0
+        n = self.n
+        return self.height - (n[0] * p[0] + n[1] * p[1] + n[2] * p[2]) <= 0.0
 
     def force(self, p, v):
         """The tool's force on the plane [N] (world axes) at point ``p`` moving at ``v``."""
-        depth = self.height - float(self.n @ p)
+        n = self.n
+        depth = self.height - (n[0] * p[0] + n[1] * p[1] + n[2] * p[2])
         if depth <= 0.0:
             return (0.0, 0.0, 0.0)
-        lam = self.k * depth - self.c * float(self.n @ v)
+        lam = self.k * depth - self.c * (n[0] * v[0] + n[1] * v[1] + n[2] * v[2])
         if lam <= 0.0:
             return (0.0, 0.0, 0.0)
-        return tuple(float(-lam * c) for c in self.n)
+        return (-lam * n[0], -lam * n[1], -lam * n[2])
 
     @property
     def needs_speed(self):
@@ -374,6 +376,9 @@ class Plant:
         self.push = np.zeros(3)
         self.zero3 = np.zeros(3)
         self.tool_body = int(model.site_bodyid[self.site])
+        if env is not None:
+            # Bound once: the callback runs at every RK4 stage.
+            self.env_free, self.env_force, self.env_speed = env.free, env.force, env.needs_speed
         if contact == "mujoco":
             self.sphere = model.geom("tool_sphere").id
             self.surface = model.geom("surface").id
@@ -393,17 +398,18 @@ class Plant:
         it into joint forces, J^T (-f)). Runs at every RK4 stage: kept lean, and free space
         costs one test."""
         x = d.site_xpos[self.site]
-        if self.env.free(x):
+        p = x.tolist()  # Python floats: cheaper to index than the array
+        if self.env_free(p):
             return
-        v = self.zero3
-        if self.env.needs_speed:
+        v = (0.0, 0.0, 0.0)
+        if self.env_speed:
             mujoco.mj_jacSite(m, d, self.jacp, None, self.site)
-            v = self.jacp @ d.qvel
-        f = self.env.force(x, v)
-        if f != (0.0, 0.0, 0.0):
-            self.push[:] = f
-            np.negative(self.push, out=self.push)
-            mujoco.mj_applyFT(m, d, self.push, self.zero3, x, self.tool_body, d.qfrc_passive)
+            v = (self.jacp @ d.qvel).tolist()
+        f = self.env_force(p, v)
+        if f[0] or f[1] or f[2]:
+            push = self.push
+            push[0], push[1], push[2] = -f[0], -f[1], -f[2]
+            mujoco.mj_applyFT(m, d, push, self.zero3, x, self.tool_body, d.qfrc_passive)
 
     def place_surface(self):
         """--contact mujoco: the plane tangent to z_s at the tool's y, lowered by the sphere's
@@ -468,7 +474,7 @@ class Plant:
             f = (0.0, 0.0, 0.0)
         elif self.contact == "bridge":
             mujoco.mj_jacSite(m, d, self.jacp, None, self.site)
-            f = self.env.force(x, self.jacp @ d.qvel)
+            f = self.env.force(x.tolist(), (self.jacp @ d.qvel).tolist())
         else:
             total = np.zeros(3)
             for i in range(d.ncon):
