@@ -23,6 +23,8 @@
 #include <string.h>
 #include <sched.h>
 #include <sys/mman.h>
+#include <sys/resource.h>
+#include <unistd.h>
 #include <time.h>
 
 #include "tdyn_bridge.h"
@@ -166,8 +168,13 @@ int main(int argc, char **argv) {
         struct sched_param sp = {.sched_priority = 81};
         if (sched_setscheduler(0, SCHED_FIFO, &sp) != 0)
             fprintf(stderr, "paper_plant: warning: no SCHED_FIFO 81 (need CAP_SYS_NICE or an rtprio limit): running on the normal scheduler\n");
-        if (mlockall(MCL_CURRENT | MCL_FUTURE) != 0)
-            fprintf(stderr, "paper_plant: warning: cannot lock memory (need CAP_IPC_LOCK or a memlock limit)\n");
+        /* Only where all memory may be locked (root, taken here for CAP_IPC_LOCK, or no
+         * limit): under a finite limit MCL_FUTURE would make later allocations fail. */
+        struct rlimit ml;
+        if (geteuid() != 0 && (getrlimit(RLIMIT_MEMLOCK, &ml) != 0 || ml.rlim_cur != RLIM_INFINITY))
+            fprintf(stderr, "paper_plant: warning: memory not locked (RLIMIT_MEMLOCK is finite)\n");
+        else if (mlockall(MCL_CURRENT | MCL_FUTURE) != 0)
+            fprintf(stderr, "paper_plant: warning: cannot lock memory (need CAP_IPC_LOCK)\n");
     }
 
     /* Start at rest with the tip 2 mm above the surface, elbow up (q2 < 0). */

@@ -44,10 +44,13 @@ Run (after ``cargo build --release``)::
 """
 
 import argparse
+import ctypes
 import gc
 import json
 import math
+import os
 import pathlib
+import resource
 import signal
 import sys
 import time
@@ -503,6 +506,27 @@ class Plant:
         self.d.time += period_s
 
 
+def realtime_setup(priority=81):
+    """What plant-sim takes by default in real time: SCHED_FIFO one above the controller
+    (the plant stands for the drives, whose cycle an overrunning controller must never
+    delay) and locked memory. Without the rights: one warning each, and on."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError) as e:
+        print(f"tdyn_mujoco: warning: no SCHED_FIFO {priority} ({e}; need CAP_SYS_NICE or an "
+              "rtprio limit): running on the normal scheduler", file=sys.stderr)
+    # Only where all memory may be locked (root, taken here for CAP_IPC_LOCK, or no limit):
+    # under a finite limit, MCL_FUTURE would make later allocations fail.
+    if os.geteuid() != 0 and resource.getrlimit(resource.RLIMIT_MEMLOCK)[0] != resource.RLIM_INFINITY:
+        print("tdyn_mujoco: warning: memory not locked (RLIMIT_MEMLOCK is finite)", file=sys.stderr)
+        return
+    libc = ctypes.CDLL(None, use_errno=True)
+    MCL_CURRENT, MCL_FUTURE = 1, 2
+    if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+        print(f"tdyn_mujoco: warning: cannot lock memory ({os.strerror(ctypes.get_errno())}; "
+              "need CAP_IPC_LOCK or a memlock limit)", file=sys.stderr)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -610,6 +634,8 @@ def main(argv=None):
 
     # The collector's pauses would stall a real-time period; nothing here builds cycles.
     gc.disable()
+    if not lockstep:
+        realtime_setup()
     period_ns = int(round(period_s * 1e9))
     next_ns = time.monotonic_ns() + period_ns
     k = 0
