@@ -263,6 +263,10 @@ pub struct ControllerConfig {
     /// Real-time treatment of the loop thread.
     #[serde(default)]
     pub rt: RtSettings,
+    /// `[controller.force_sensor]`: tare, tool gravity compensation and low-pass of the
+    /// sensed force (default none: the published force goes to the law as it is).
+    #[serde(default)]
+    pub force_sensor: Option<crate::core::sensing::ForceSensorConfig>,
 }
 
 /// `[controller.model]`: the planar two-link arm's parameters (the paper's arm), or an arm

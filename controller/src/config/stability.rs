@@ -5,7 +5,7 @@
 //! discretization of `H`, and the delay the configured timing produces). An unstable
 //! configuration is refused with the roots unless `controller.allow_unstable` is set.
 
-use tdyn_analysis::{AxisSpec, ContactLoop, Discretization, Environment, SampledLoop};
+use tdyn_analysis::{AxisSpec, ContactLoop, Discretization, Environment, ForceFilter, SampledLoop};
 use tdyn_model::{Elbow, Manipulator, TwoLinkParams, TwoLinkPlanar};
 
 use super::schema::{AxisConfig, ExpectedEnvironment};
@@ -23,14 +23,25 @@ pub struct LoopTiming {
     pub torque_delay_cycles: usize,
     /// The plant's `sensor_delay_cycles` study option.
     pub sensor_delay_cycles: usize,
+    /// The controller's low-pass on the sensed force (`[controller.force_sensor]`): part of
+    /// the loop, its lag lowers the stiffest stable environment.
+    pub force_filter: ForceFilter,
 }
 
 impl LoopTiming {
     /// Why the torque delay is what it is, for messages.
     pub fn describe(&self) -> String {
         format!(
-            "sampled at {} s ({:?}) with {} cycle(s) of torque delay and {} of sensor delay",
-            self.period_s, self.method, self.torque_delay_cycles, self.sensor_delay_cycles
+            "sampled at {} s ({:?}) with {} cycle(s) of torque delay and {} of sensor delay{}",
+            self.period_s,
+            self.method,
+            self.torque_delay_cycles,
+            self.sensor_delay_cycles,
+            if self.force_filter == ForceFilter::None {
+                ""
+            } else {
+                ", the force low-pass included"
+            }
         )
     }
 }
@@ -92,6 +103,10 @@ pub fn check_contact_stability(
     let stable_c = lp.is_stable_continuous().map_err(|err| err.to_string())?;
     let sampled = SampledLoop::new(timing.period_s, timing.method, m_eff_kg)
         .with_delays(timing.torque_delay_cycles, timing.sensor_delay_cycles);
+    let sampled = SampledLoop {
+        force_filter: timing.force_filter,
+        ..sampled
+    };
     let verdict = lp
         .sampled_verdict(&sampled)
         .map_err(|err| err.to_string())?;
@@ -105,8 +120,16 @@ pub fn check_contact_stability(
             .collect::<Vec<_>>()
             .join(", ")
     };
+    // The sampled loop's poles outside the unit circle, for the message.
+    let outside = if verdict.stable {
+        String::new()
+    } else {
+        let poles = lp.sampled_poles(&sampled).unwrap_or_default();
+        let out: Vec<_> = poles.into_iter().filter(|p| p.norm() >= 1.0).collect();
+        format!(", poles outside: [{}]", fmt_roots(&out))
+    };
     Err(format!(
-        "the contact loop of axis {name} is unstable against the expected environment (K_E = {} N/m, C_E = {} N s/m, M_E = {} kg): continuous roots of G D + E N: [{}]{}; the loop that runs ({}, effective mass {m_eff_kg:.3} kg at the task's start): largest |z| = {:.4}{}. Redesign H (tdyn design, then check with tdyn analyze), or set controller.allow_unstable = true for a study (never on real drives)",
+        "the contact loop of axis {name} is unstable against the expected environment (K_E = {} N/m, C_E = {} N s/m, M_E = {} kg): continuous roots of G D + E N: [{}]{}; the loop that runs ({}, effective mass {m_eff_kg:.3} kg at the task's start): largest |z| = {:.4}{}{outside}. Redesign H (or raise the force low-pass's cut-off; tdyn design, then check with tdyn analyze), or set controller.allow_unstable = true for a study (never on real drives)",
         env.stiffness_n_per_m,
         env.damping_ns_per_m,
         env.mass_kg,

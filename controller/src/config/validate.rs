@@ -5,7 +5,7 @@
 //! watchdog would refuse, a segment past the scenario's end).
 
 use std::path::Path;
-use tdyn_analysis::SosFilter;
+use tdyn_analysis::{ForceFilter, SosFilter};
 
 use tdyn_model::{Arm, Elbow, TwoLinkPlanar, UrdfArm, UrdfArmConfig};
 use tdyn_rt::{LockConfig, RtSettings, Wait};
@@ -23,6 +23,7 @@ use crate::core::cartesian::{
 };
 use crate::core::law::{Law, LawConfig, PlanarLaw};
 use crate::core::safety::InputLimits;
+use crate::core::sensing::ForceSensing;
 use crate::core::task::Task;
 use crate::core::types::{JointArray, MAX_AXES, MAX_JOINTS};
 
@@ -101,6 +102,8 @@ pub struct Validated {
     pub axis_names: Vec<&'static str>,
     /// The task.
     pub task: Task,
+    /// The force-sensing stage (`[controller.force_sensor]`; `None`: off).
+    pub sensing: Option<ForceSensing>,
     /// The core's settings.
     pub core: CoreConfig,
     /// Validity limits of the inputs.
@@ -262,13 +265,28 @@ impl Validated {
         )
         .map_err(at("controller"))?;
         let task = Task::new(&parsed.task, &axis_names, meta.duration_s).map_err(at("task"))?;
+        let sensing = match &c.force_sensor {
+            None => None,
+            Some(fs) => {
+                let s = ForceSensing::new(fs, period_s, c.discretization, meta.duration_s)
+                    .map_err(at("controller.force_sensor"))?;
+                if fs.tare_s > 0.0 && task.contact().is_none() {
+                    return Err(ConfigError::new(
+                        file,
+                        "controller.force_sensor.tare_s",
+                        "a tare needs [task.contact], which holds the tip in free space while the sensor is averaged (without it the force loop would act on the untared force): add [task.contact] or set tare_s = 0",
+                    ));
+                }
+                Some(s)
+            }
+        };
         if let ArmSpec::Planar { model, .. } = &arm {
             check_reach(model, &task, meta.duration_s).map_err(at("task"))?;
         }
         if let (false, Some(params)) = (c.allow_unstable, c.model.planar()) {
             // The planar arm's contact pose is the task's start; a URDF arm's is checked at
             // the pose the plant reports (`Validated::check_stability_at`).
-            let timing = loop_timing(c, parsed.plant.as_ref());
+            let timing = loop_timing(file, c, parsed.plant.as_ref())?;
             let start = task.at(0.0);
             let m_eff = contact_mass_kg(params, [start.x_m[0], start.x_m[1]])
                 .map_err(|m| ConfigError::new(file, "task.start_x_m", m))?;
@@ -299,6 +317,7 @@ impl Validated {
             arm,
             axis_names,
             task,
+            sensing,
             core: CoreConfig {
                 period_s,
                 safe_damping,
@@ -365,6 +384,13 @@ impl Validated {
             method: self.raw.discretization,
             torque_delay_cycles: timing_delay_cycles(plant_lockstep, tick == Tick::State),
             sensor_delay_cycles: 0,
+            force_filter: force_filter(&self.raw).map_err(|e| {
+                ConfigError::new(
+                    &self.file,
+                    format!("controller.force_sensor.{}", e.key),
+                    e.problem,
+                )
+            })?,
         };
         let mut q = tdyn_model::Joints::zeros();
         q.as_mut_slice()[..MAX_JOINTS].copy_from_slice(q_rad);
@@ -480,7 +506,26 @@ fn urdf_parts(
 
 /// The timing the start-up check assumes: the configured tick against the scenario's plant
 /// clock, plus the plant's delay study options (the `[plant]` table of the same file).
-fn loop_timing(c: &ControllerConfig, plant: Option<&toml::Value>) -> LoopTiming {
+/// The force low-pass of `[controller.force_sensor]` as the sampled model sees it: the law
+/// uses the filtered force everywhere (`H` and the torque's `J^T f` alike).
+pub fn force_filter(c: &ControllerConfig) -> Result<ForceFilter, KeyError> {
+    let Some(fs) = &c.force_sensor else {
+        return Ok(ForceFilter::None);
+    };
+    Ok(match fs.lowpass(c.period_s, c.discretization)? {
+        None => ForceFilter::None,
+        Some(filter) => ForceFilter::Discrete {
+            filter,
+            compensator_only: false,
+        },
+    })
+}
+
+fn loop_timing(
+    file: &str,
+    c: &ControllerConfig,
+    plant: Option<&toml::Value>,
+) -> Result<LoopTiming, ConfigError> {
     let get = |key: &str| plant.and_then(|p| p.get(key));
     let lockstep = get("clock").and_then(toml::Value::as_str) == Some("lockstep");
     let cycles = |key: &str| {
@@ -488,7 +533,7 @@ fn loop_timing(c: &ControllerConfig, plant: Option<&toml::Value>) -> LoopTiming 
             .and_then(toml::Value::as_integer)
             .map_or(0, |v| v.clamp(0, 64) as usize)
     };
-    LoopTiming {
+    Ok(LoopTiming {
         period_s: c.period_s,
         method: c.discretization,
         // `tick = "locked"` is checked as the free timer it is before the lock and after a
@@ -496,7 +541,14 @@ fn loop_timing(c: &ControllerConfig, plant: Option<&toml::Value>) -> LoopTiming 
         torque_delay_cycles: timing_delay_cycles(lockstep, c.tick == Tick::State)
             + cycles("torque_delay_cycles"),
         sensor_delay_cycles: cycles("sensor_delay_cycles"),
-    }
+        force_filter: force_filter(c).map_err(|e| {
+            ConfigError::new(
+                file,
+                format!("controller.force_sensor.{}", e.key),
+                e.problem,
+            )
+        })?,
+    })
 }
 
 /// Gains and compensators of every task axis.

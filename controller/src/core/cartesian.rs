@@ -599,7 +599,13 @@ impl CartesianLaw {
             };
             f[i] = f_t[k];
             let fc = f[i] - sp.f_n[i];
-            h_out[i] = self.h[i].step(fc);
+            h_out[i] = match sp.h_override[i] {
+                None => self.h[i].step(fc),
+                Some(v) => {
+                    self.h[i].reset();
+                    v
+                }
+            };
             a_p[i] = xdd_d + s.kv[i] * xcd + s.kp[i] * xc - h_out[i] - jdqd_k;
             // Row k of blockdiag(R_T^T, R_T^T) J: column k of R_T against the rows of J.
             let base = if k < 3 { 0 } else { 3 };

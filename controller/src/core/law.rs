@@ -63,6 +63,11 @@ pub trait Law: core::fmt::Debug + Send {
     ) -> LawStep;
     /// Forgets the compensator state (bumpless restart after safe mode).
     fn reset(&mut self);
+    /// The force sensor's orientation at `q` (sensor axes to world axes), for a bias that
+    /// turns with the sensor; identity when the law does not model it.
+    fn sensor_rotation(&self, _q_rad: &JointArray) -> [[f64; 3]; 3] {
+        super::sensing::IDENTITY
+    }
 }
 
 /// The paper's law on its planar two-link arm: task axes `y, z` of the world (the arm moves
@@ -148,6 +153,10 @@ impl Law for PlanarLaw {
     }
     fn reset(&mut self) {
         self.inner.reset();
+    }
+    fn sensor_rotation(&self, q_rad: &JointArray) -> [[f64; 3]; 3] {
+        // The sensor sits at the tip of link 2: it turns with q1 + q2 about world x.
+        super::sensing::rot_x(q_rad[0] + q_rad[1])
     }
 }
 
@@ -238,7 +247,13 @@ impl<M: Manipulator<N>, const N: usize> TargetDynamicsLaw<M, N> {
             let xc = sp.x_m[i] - x[i];
             let xcd = sp.xd_m_s[i] - xd[i];
             fc[i] = m.f_n[i] - sp.f_n[i];
-            h_out[i] = self.h[i].step(fc[i]);
+            h_out[i] = match sp.h_override[i] {
+                None => self.h[i].step(fc[i]),
+                Some(v) => {
+                    self.h[i].reset();
+                    v
+                }
+            };
             a[i] = sp.xdd_m_s2[i] + self.cfg.kv[i] * xcd + self.cfg.kp[i] * xc - h_out[i] - jdqd[i];
         }
         let (u, near_singular) = solve_damped(

@@ -12,15 +12,19 @@
 
 pub mod cartesian;
 pub mod conditioning;
+pub mod contact;
 pub mod law;
 pub mod safety;
+pub mod sensing;
 pub mod task;
 pub mod tracker;
 pub mod types;
 
 use conditioning::{ConditioningCounters, TorqueConditioner};
+use contact::{ContactEvent, ContactSupervisor};
 use law::Law;
 use safety::{SafeReason, Supervisor};
+use sensing::{ForceSensing, SensingEvent};
 use task::{Blend, Setpoint, Task};
 use tracker::Tracked;
 use types::{AxisArray, JointArray, MAX_JOINTS, Mode, StateSample, WrenchSample, flags};
@@ -91,6 +95,10 @@ pub struct CycleOutput {
     pub tool_position_m: [f64; 3],
     /// Orientation error [rad].
     pub rot_err_rad: [f64; 3],
+    /// What the contact supervisor did this cycle (`[task.contact]`).
+    pub contact_event: Option<ContactEvent>,
+    /// What the force-sensing stage did this cycle (`[controller.force_sensor]`).
+    pub sensing_event: Option<SensingEvent>,
 }
 
 /// The core: supervisor, task, law and conditioning, run once per cycle.
@@ -106,6 +114,8 @@ pub struct ControllerCore {
     blend: Option<Blend>,
     near_singular: u64,
     reseeds: u64,
+    contact: Option<ContactSupervisor>,
+    sensing: Option<ForceSensing>,
 }
 
 impl ControllerCore {
@@ -120,11 +130,25 @@ impl ControllerCore {
             supervisor: Supervisor::new(cfg.stale_cycles, cfg.recover_cycles),
             cfg,
             law,
+            contact: task.contact(),
             task,
             blend: None,
             near_singular: 0,
             reseeds: 0,
+            sensing: None,
         }
+    }
+
+    /// The core with the force-sensing stage `sensing` (tare, tool compensation, low-pass)
+    /// ahead of the law; `None` (the default) passes the published wrench through.
+    pub fn with_sensing(mut self, sensing: Option<ForceSensing>) -> ControllerCore {
+        self.sensing = sensing;
+        self
+    }
+
+    /// Times contact was lost while a force was commanded (0 without `[task.contact]`).
+    pub fn contact_losses(&self) -> u64 {
+        self.contact.map_or(0, |c| c.losses())
     }
 
     /// The law (for the shell's final command: gravity compensation).
@@ -177,6 +201,21 @@ impl ControllerCore {
             self.reseeds += 1;
             out_flags |= flags::RESEEDED;
         }
+        // The force-sensing stage, when configured, hands the law a corrected wrench.
+        let mut sensing_event = None;
+        let processed;
+        let force = match &mut self.sensing {
+            None => inp.force,
+            Some(s) => {
+                let r = self.law.sensor_rotation(q);
+                let engaged = self.contact.is_some_and(|c| c.in_contact());
+                let (w, ev) = s.process(inp.force, &r, tr.task_cycle, engaged);
+                sensing_event = ev;
+                processed = w;
+                &processed
+            }
+        };
+        let taring = self.sensing.is_some_and(|s| s.taring());
         let mut out = CycleOutput {
             mode: decision.mode,
             tau_nm: safe_tau,
@@ -187,10 +226,12 @@ impl ControllerCore {
             first_singular: false,
             setpoint: task_sp,
             x: [0.0; types::MAX_AXES],
-            f: self.law.task_force(inp.force),
+            f: self.law.task_force(force),
             h_out: [0.0; types::MAX_AXES],
             tool_position_m: [0.0; 3],
             rot_err_rad: [0.0; 3],
+            contact_event: None,
+            sensing_event,
         };
         let raw_tau = match decision.mode {
             Mode::Run => {
@@ -213,8 +254,20 @@ impl ControllerCore {
                         task_sp
                     }
                 };
+                let sp = match &mut self.contact {
+                    None => sp,
+                    Some(c) => {
+                        let x = self.law.task_position(q);
+                        let (sp, ev) = c.apply(t_s, &sp, &x, &out.f, taring);
+                        out.contact_event = ev;
+                        sp
+                    }
+                };
                 out.setpoint = sp;
-                let step = self.law.step(q, qd, inp.force, &sp);
+                let step = self.law.step(q, qd, force, &sp);
+                if let Some(c) = &mut self.contact {
+                    c.observe_h(step.h_out[c.axis()]);
+                }
                 if step.near_singular {
                     out_flags |= flags::NEAR_SINGULAR;
                     self.near_singular += 1;

@@ -9,6 +9,7 @@ use serde::Deserialize;
 use tdyn_model::surface::SurfaceConfig;
 use tdyn_scenario::KeyError;
 
+use super::contact::{ContactConfig, ContactSupervisor};
 use super::types::{AxisArray, MAX_AXES};
 
 /// `[task]` of the scenario file.
@@ -30,6 +31,10 @@ pub struct TaskConfig {
     /// as the normal position input.
     #[serde(default)]
     pub surface_feedforward: Option<SurfaceFeedforward>,
+    /// Contact-aware approach, engagement and release of one force axis (default off: the
+    /// paper's law alone).
+    #[serde(default)]
+    pub contact: Option<ContactConfig>,
 }
 
 /// `[task.surface_feedforward]`: when the surface geometry is roughly known, the normal
@@ -194,6 +199,7 @@ pub struct Task {
     position: [Channel; MAX_AXES],
     force: [Channel; MAX_AXES],
     feedforward: Option<Feedforward>,
+    contact: Option<ContactSupervisor>,
 }
 
 /// Setpoint of one instant: what the law tracks, per task axis.
@@ -207,6 +213,11 @@ pub struct Setpoint {
     pub xdd_m_s2: AxisArray,
     /// Desired force `f_d` [N].
     pub f_n: AxisArray,
+    /// Per axis: `None` runs the compensator `H` on the force error (the paper's law);
+    /// `Some(v)` puts the axis under position control: `H` is held reset and its output
+    /// replaced by `v` (the value being bled off after a release, 0 in free space). Set by
+    /// the contact supervisor ([`super::contact`]); a task without one leaves every axis `None`.
+    pub h_override: [Option<f64>; MAX_AXES],
 }
 
 impl Setpoint {
@@ -217,6 +228,7 @@ impl Setpoint {
             xd_m_s: [0.0; MAX_AXES],
             xdd_m_s2: [0.0; MAX_AXES],
             f_n: [0.0; MAX_AXES],
+            h_override: [None; MAX_AXES],
         }
     }
 }
@@ -304,11 +316,20 @@ impl Task {
                 })
             }
         };
+        let contact = cfg
+            .contact
+            .as_ref()
+            .map(|c| {
+                ContactSupervisor::new(c, axes)
+                    .map_err(|e| err(format!("contact.{}", e.key), e.problem))
+            })
+            .transpose()?;
         Ok(Task {
             axes: n,
             position,
             force,
             feedforward,
+            contact,
         })
     }
 
@@ -347,6 +368,11 @@ impl Task {
             .chain(self.force[..self.axes].iter())
             .map(Channel::settled_after_s)
             .fold(0.0, f64::max)
+    }
+
+    /// The contact supervisor of `[task.contact]`, in its initial state (`None`: off).
+    pub fn contact(&self) -> Option<ContactSupervisor> {
+        self.contact
     }
 
     /// The position channel of axis `i` (for checks over the whole task, e.g. reach).
@@ -455,6 +481,7 @@ mod tests {
                 to_n: 0.0,
             }],
             surface_feedforward: None,
+            contact: None,
         }
     }
 

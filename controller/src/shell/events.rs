@@ -30,6 +30,11 @@ pub const BOUND_ELSEWHERE: u8 = 7;
 /// No state for the lost window: the plant is gone.
 pub const PLANT_LOST: u8 = 8;
 
+/// The contact supervisor acted (code: [`crate::core::contact::ContactEvent::code`]).
+pub const CONTACT: u8 = 9;
+/// The force-sensing stage: a tare finished (code 0) or was skipped in contact (code 1).
+pub const SENSING: u8 = 10;
+
 /// The ring the loop pushes into.
 pub type Ring = EventRing<256>;
 
@@ -120,6 +125,26 @@ fn log_one(e: &Event) {
         BOUND_ELSEWHERE => warn!(
             "cycle {c}: the plant applies another controller's torques, not ours: this controller stops"
         ),
+        CONTACT => match e.code {
+            0 => info!(
+                "cycle {c}: contact detected: the force loop engages, its set-point ramps from the force at contact"
+            ),
+            1 => warn!(
+                "cycle {c}: contact lost while a force was commanded: the force axis is back under position control (counted in controller_status contact_losses); no new approach until the task's force set-point is zero"
+            ),
+            2 => info!(
+                "cycle {c}: force set-point at zero: the force axis is released to position control"
+            ),
+            _ => warn!(
+                "cycle {c}: the guarded approach travelled its max_travel_m without finding the surface: it holds there"
+            ),
+        },
+        SENSING => match e.code {
+            0 => info!("cycle {c}: force sensor tared: the new bias is in use"),
+            _ => warn!(
+                "cycle {c}: tare requested while in contact: skipped (a tare needs free space)"
+            ),
+        },
         PLANT_LOST => {
             warn!("cycle {c}: no joint_state for the plant-lost window: the plant is gone")
         }

@@ -348,7 +348,8 @@ impl<'a> ControllerLoop<'a> {
             &found.force,
             now,
         );
-        let core = ControllerCore::new(cfg.core, cfg.build_law(&found.state.q_rad), cfg.task);
+        let core = ControllerCore::new(cfg.core, cfg.build_law(&found.state.q_rad), cfg.task)
+            .with_sensing(cfg.sensing);
         Ok(Some(ControllerLoop {
             cfg,
             opts,
@@ -433,6 +434,13 @@ impl<'a> ControllerLoop<'a> {
         }
         if out.first_singular {
             events::push(ring, events::SINGULAR, 0, self.cycle);
+        }
+        if let Some(e) = out.contact_event {
+            events::push(ring, events::CONTACT, e.code(), self.cycle);
+        }
+        if let Some(e) = out.sensing_event {
+            let code = u8::from(e == crate::core::sensing::SensingEvent::TareSkipped);
+            events::push(ring, events::SENSING, code, self.cycle);
         }
         self.last_mode = out.mode;
         let wire_flags = flags_to_wire(out.flags);
@@ -577,6 +585,7 @@ impl<'a> ControllerLoop<'a> {
             flags: self.stats.seen_flags(),
             torque_interventions: c.saturated + c.rate_limited + c.non_finite,
             bus_errors: self.ports.bus_errors(),
+            contact_losses: self.core.contact_losses(),
             wake_latency,
             compute,
             slack,

@@ -55,7 +55,11 @@ impl Sim {
             period_s: config.period_s,
             substeps: config.substeps,
             step_s: config.step_s(),
-            sensor: ForceSensor::new(&config.sensor),
+            sensor: ForceSensor::with_period(
+                &config.sensor,
+                config.period_s,
+                config.arm.gravity_mps2,
+            ),
             q_rad,
             qd_rad_s: JointVec::<2>::zeros(),
             tau_nm: JointVec::<2>::zeros(),
@@ -128,13 +132,15 @@ impl Sim {
     ) -> PlantRates {
         let m = self.arm.mass_matrix(q_rad);
         // A static load (paper's f_0) acts like contact: the arm feels -J^T f_0, the sensor f_0.
+        // The tool's weight is felt the same way (the sensor's model adds it to its reading).
         let load = self.load_n;
-        let rhs_free = if load == TaskVec::<2>::zeros() {
+        let felt = load + self.sensor.tool_weight_n();
+        let rhs_free = if felt == TaskVec::<2>::zeros() {
             tau_nm - self.arm.bias_forces(q_rad, qd_rad_s)
         } else {
             tau_nm
                 - self.arm.bias_forces(q_rad, qd_rad_s)
-                - self.arm.jacobian(q_rad).transpose() * load
+                - self.arm.jacobian(q_rad).transpose() * felt
         };
         // Solved only when needed: in contact the free accelerations are usually not.
         let free = || PlantRates {
@@ -237,7 +243,8 @@ impl Sim {
     /// it returns the reading taken `d` calls earlier (one call per published sample).
     pub fn sensed_force_n(&mut self) -> TaskVec<2> {
         let f_n = self.contact_force_n();
-        let reading = self.sensor.measure(&f_n);
+        let theta = self.q_rad[0] + self.q_rad[1];
+        let reading = self.sensor.measure_at(&f_n, theta, self.time_s());
         self.sensor_delay.push(reading)
     }
 
@@ -674,6 +681,7 @@ mod tests {
                 force_bias_n: [0.0, 2.0],
                 force_noise_std_n: [0.0, 1.0],
                 seed: 9,
+                ..SensorConfig::default()
             },
             ..SimConfig::paper()
         };
