@@ -194,6 +194,8 @@ pub struct Analysis {
     pub contact_pose_source: String,
     /// Per axis, in config order.
     pub axes: Vec<AxisAnalysis>,
+    /// The controller's low-pass on the sensed force, when configured (part of the loop).
+    pub force_lowpass: Option<String>,
 }
 
 /// What `tdyn analyze` prints, and whether every loop is stable (else exit code 3).
@@ -218,6 +220,9 @@ struct JsonOut {
     timing: Timing,
     contact_pose_m: [f64; 2],
     contact_pose_source: String,
+    /// The force low-pass included in the sampled loop, when configured.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    force_lowpass: Option<String>,
     /// Every axis stable in free motion, in contact and sampled.
     stable: bool,
 }
@@ -245,6 +250,7 @@ pub fn run(args: &AnalyzeArgs, stop: &AtomicBool) -> Result<Output> {
             timing: analysis.timing.clone(),
             contact_pose_m: analysis.contact_pose_m,
             contact_pose_source: analysis.contact_pose_source.clone(),
+            force_lowpass: analysis.force_lowpass.clone(),
             stable,
         };
         serde_json::to_string_pretty(&json)? + "\n"
@@ -349,6 +355,23 @@ pub fn analyze(args: &AnalyzeArgs, stop: &AtomicBool) -> Result<Analysis> {
             contact_pose_m[0], contact_pose_m[1]
         ))
     })?;
+    // The force low-pass is part of the loop: its lag changes the stiffest stable contact.
+    let force_filter =
+        tdyn_controller::config::validate::force_filter(&controller).map_err(|e| {
+            BadInput(format!(
+                "{controller_source}: controller.force_sensor.{}: {}",
+                e.key, e.problem
+            ))
+        })?;
+    let force_lowpass = controller.force_sensor.as_ref().and_then(|fs| {
+        (fs.lowpass_hz > 0.0).then(|| {
+            format!(
+                "order {} at {} Hz on the sensed force (H and J^T f see its output)",
+                fs.lowpass_order.unwrap_or(2),
+                num(fs.lowpass_hz)
+            )
+        })
+    });
     let mut axes = Vec::new();
     for (name, a) in &controller.axes {
         let Some(i) = PLANAR2_AXES.iter().position(|n| n == name) else {
@@ -360,8 +383,11 @@ pub fn analyze(args: &AnalyzeArgs, stop: &AtomicBool) -> Result<Analysis> {
             .into());
         };
         let spec = AxisSpec::new(a.kp_per_s2, a.kv_per_s, &a.h_num, &a.h_den);
-        let lp = SampledLoop::new(controller.period_s, controller.discretization, m_eff[i])
-            .with_delays(timing.torque_delay_cycles, timing.sensor_delay_cycles);
+        let lp = SampledLoop {
+            force_filter,
+            ..SampledLoop::new(controller.period_s, controller.discretization, m_eff[i])
+                .with_delays(timing.torque_delay_cycles, timing.sensor_delay_cycles)
+        };
         let report = if *name == CONTACT_AXIS {
             analyze_axis_sampled(&spec, &env, &lp, &EXTRA_DELAYS, Some(stop))
         } else {
@@ -394,6 +420,7 @@ pub fn analyze(args: &AnalyzeArgs, stop: &AtomicBool) -> Result<Analysis> {
         contact_pose_m,
         contact_pose_source,
         axes,
+        force_lowpass,
     })
 }
 
@@ -905,6 +932,9 @@ fn human(a: &Analysis) -> String {
         num(hz),
         num(a.period_s)
     );
+    if let Some(lp) = &a.force_lowpass {
+        let _ = writeln!(o, "  force low-pass in the loop: {lp}");
+    }
     let _ = writeln!(
         o,
         "  delay assumed: torque {}, sensor {}: {} (plant clock {}, tick {}; from {})",

@@ -129,7 +129,7 @@ pub fn check_contact_stability(
         format!(", poles outside: [{}]", fmt_roots(&out))
     };
     Err(format!(
-        "the contact loop of axis {name} is unstable against the expected environment (K_E = {} N/m, C_E = {} N s/m, M_E = {} kg): continuous roots of G D + E N: [{}]{}; the loop that runs ({}, effective mass {m_eff_kg:.3} kg at the task's start): largest |z| = {:.4}{}{outside}. Redesign H (or raise the force low-pass's cut-off; tdyn design, then check with tdyn analyze), or set controller.allow_unstable = true for a study (never on real drives)",
+        "the contact loop of axis {name} is unstable against the expected environment (K_E = {} N/m, C_E = {} N s/m, M_E = {} kg): continuous roots of G D + E N: [{}]{}; the loop that runs ({}, effective mass {m_eff_kg:.3} kg at the task's start): largest |z| = {:.4}{}{outside}. Redesign H or the force low-pass (tdyn design, then check with tdyn analyze), or set controller.allow_unstable = true for a study (never on real drives)",
         env.stiffness_n_per_m,
         env.damping_ns_per_m,
         env.mass_kg,

@@ -270,6 +270,13 @@ impl Validated {
             Some(fs) => {
                 let s = ForceSensing::new(fs, period_s, c.discretization, meta.duration_s)
                     .map_err(at("controller.force_sensor"))?;
+                if fs.tool_mass_kg > 0.0 && !matches!(arm, ArmSpec::Planar { .. }) {
+                    return Err(ConfigError::new(
+                        file,
+                        "controller.force_sensor.tool_mass_kg",
+                        "tool gravity compensation is available for the planar arm only (a URDF arm's sensor frame and payload are not modelled yet): set it to 0, or add the tool to the URDF",
+                    ));
+                }
                 if fs.tare_s > 0.0 && task.contact().is_none() {
                     return Err(ConfigError::new(
                         file,

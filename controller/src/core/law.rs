@@ -68,6 +68,11 @@ pub trait Law: core::fmt::Debug + Send {
     fn sensor_rotation(&self, _q_rad: &JointArray) -> [[f64; 3]; 3] {
         super::sensing::IDENTITY
     }
+    /// `J^T f`: the joint torques that hold a force `f` (world axes) at the tool, for a load
+    /// the arm carries (the tool's weight); `None` when the law does not model it.
+    fn load_torques(&self, _q_rad: &JointArray, _f_n: &[f64; 3]) -> Option<JointArray> {
+        None
+    }
 }
 
 /// The paper's law on its planar two-link arm: task axes `y, z` of the world (the arm moves
@@ -157,6 +162,12 @@ impl Law for PlanarLaw {
     fn sensor_rotation(&self, q_rad: &JointArray) -> [[f64; 3]; 3] {
         // The sensor sits at the tip of link 2: it turns with q1 + q2 about world x.
         super::sensing::rot_x(q_rad[0] + q_rad[1])
+    }
+    fn load_torques(&self, q_rad: &JointArray, f_n: &[f64; 3]) -> Option<JointArray> {
+        let j = self.inner.model().jacobian(&Self::q2(q_rad));
+        Some(joints2(
+            &(j.transpose() * TaskVec::<2>::new(f_n[1], f_n[2])),
+        ))
     }
 }
 

@@ -186,7 +186,17 @@ impl ControllerCore {
         let qd = &inp.state.qd_rad_s;
         let t_s = tr.task_cycle as f64 * self.cfg.period_s;
         let task_sp = self.task.at(t_s);
-        let g = self.law.gravity_torques(q);
+        let mut g = self.law.gravity_torques(q);
+        // A compensated tool's weight leaves the force reading: the torque carries it.
+        let tool = self
+            .sensing
+            .and_then(|s| s.tool_weight_n())
+            .and_then(|w| self.law.load_torques(q, &w));
+        if let Some(t) = &tool {
+            for (gi, load) in g.iter_mut().zip(t).take(self.dof) {
+                *gi += load;
+            }
+        }
         let mut safe_tau = [0.0; MAX_JOINTS];
         for i in 0..self.dof {
             safe_tau[i] = g[i] - self.cfg.safe_damping[i] * qd[i];
@@ -264,7 +274,12 @@ impl ControllerCore {
                     }
                 };
                 out.setpoint = sp;
-                let step = self.law.step(q, qd, force, &sp);
+                let mut step = self.law.step(q, qd, force, &sp);
+                if let Some(t) = &tool {
+                    for (tau, load) in step.tau_nm.iter_mut().zip(t).take(self.dof) {
+                        *tau += load;
+                    }
+                }
                 if let Some(c) = &mut self.contact {
                     c.observe_h(step.h_out[c.axis()]);
                 }

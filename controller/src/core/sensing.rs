@@ -209,6 +209,13 @@ impl ForceSensing {
         self.taring
     }
 
+    /// The tool's weight as the arm holds it, world axes [N] (zero without compensation):
+    /// removed from the reading, so the law's `J^T f` no longer carries it and the core adds
+    /// `J^T w_tool` to the torque instead (the arm's payload, as a robot's load setting does).
+    pub fn tool_weight_n(&self) -> Option<[f64; 3]> {
+        (self.weight_n != 0.0).then_some([0.0, 0.0, self.weight_n])
+    }
+
     /// The bias estimate in the sensor's frame [N].
     pub fn bias_n(&self) -> [f64; 3] {
         self.bias_f
