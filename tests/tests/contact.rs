@@ -169,7 +169,7 @@ fn new_keys_off_leave_the_paper_run_byte_identical() {
 /// A real sensor (bias in its frame, drift, 0.22 N rms noise, 500 Hz bandwidth) with a 1 kg
 /// tool: tare and tool compensation bring the settled force error down to what the noise
 /// alone leaves (the ideal sensor plus the same noise); without them the bias and the
-/// tool's weight stay in the force.
+/// tool's weight stay in the force. The seeded noise keeps lockstep deterministic.
 #[test]
 fn tare_and_tool_compensation_reach_the_noise_floor() {
     let sb = Sandbox::new("contact_sensor");
@@ -209,6 +209,13 @@ fn tare_and_tool_compensation_reach_the_noise_floor() {
     assert!(tr.settled_rms_before_n(-100.0) < 2.0 * floor);
     assert!((tr.z.last().unwrap() - 0.05).abs() < 1e-3);
     assert!(tr.impact_peak_n() <= 120.0, "{}", tr.impact_peak_n());
+    // The noise is seeded: the same lockstep run twice is the same, byte for byte.
+    let (again, _) = run_ok(&sb, "all_again", &real);
+    assert!(
+        std::fs::read(all.join("run.csv")).unwrap()
+            == std::fs::read(again.join("run.csv")).unwrap(),
+        "two lockstep runs of the real sensor differ"
+    );
 }
 
 /// A force low-pass is part of the loop: on a stiffer surface (4e6 N/m) with a 1-cycle
