@@ -798,6 +798,32 @@ mod tests {
     }
 
     #[test]
+    fn force_sensor_settings_are_checked_where_they_meet_the_task() {
+        let tare = with(
+            "[controller.watchdog]",
+            "[controller.force_sensor]\ntare_s = 0.2\n\n[controller.watchdog]",
+        );
+        let e = refused(&tare);
+        assert_eq!(e.key, "controller.force_sensor.tare_s");
+        assert!(e.message.contains("[task.contact]"), "{e}");
+        let filter = with(
+            "[controller.watchdog]",
+            "[controller.force_sensor]\nlowpass_hz = 900.0\n\n[controller.watchdog]",
+        );
+        assert_eq!(refused(&filter).key, "controller.force_sensor.lowpass_hz");
+        let contact = format!(
+            "{PAPER_SCENARIO}\n[task.contact]\napproach_speed_m_s = 0.01\nmax_travel_m = 0.02\nthreshold_n = 5.0\nramp_s = 0.0\nbleed_s = 0.2\n"
+        );
+        assert_eq!(refused(&contact).key, "task.contact.ramp_s");
+        let ok = format!(
+            "{}\n[task.contact]\napproach_speed_m_s = 0.01\nmax_travel_m = 0.02\nthreshold_n = 5.0\nramp_s = 0.1\nbleed_s = 0.2\n",
+            tare
+        );
+        let v = Validated::from_text("s.toml", &ok).unwrap();
+        assert!(v.sensing.is_some_and(|s| s.taring()) && v.task.contact().is_some());
+    }
+
+    #[test]
     fn values_that_cannot_work_together_are_refused_naming_the_key() {
         // A task position out of reach (the arm reaches 4 m).
         let e = refused(&with("to_m = 2.95", "to_m = 4.5"));
