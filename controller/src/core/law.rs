@@ -63,6 +63,16 @@ pub trait Law: core::fmt::Debug + Send {
     ) -> LawStep;
     /// Forgets the compensator state (bumpless restart after safe mode).
     fn reset(&mut self);
+    /// The force sensor's orientation at `q` (sensor axes to world axes), for a bias that
+    /// turns with the sensor; identity when the law does not model it.
+    fn sensor_rotation(&self, _q_rad: &JointArray) -> [[f64; 3]; 3] {
+        super::sensing::IDENTITY
+    }
+    /// `J^T f`: the joint torques that hold a force `f` (world axes) at the tool, for a load
+    /// the arm carries (the tool's weight); `None` when the law does not model it.
+    fn load_torques(&self, _q_rad: &JointArray, _f_n: &[f64; 3]) -> Option<JointArray> {
+        None
+    }
 }
 
 /// The paper's law on its planar two-link arm: task axes `y, z` of the world (the arm moves
@@ -148,6 +158,16 @@ impl Law for PlanarLaw {
     }
     fn reset(&mut self) {
         self.inner.reset();
+    }
+    fn sensor_rotation(&self, q_rad: &JointArray) -> [[f64; 3]; 3] {
+        // The sensor sits at the tip of link 2: it turns with q1 + q2 about world x.
+        super::sensing::rot_x(q_rad[0] + q_rad[1])
+    }
+    fn load_torques(&self, q_rad: &JointArray, f_n: &[f64; 3]) -> Option<JointArray> {
+        let j = self.inner.model().jacobian(&Self::q2(q_rad));
+        Some(joints2(
+            &(j.transpose() * TaskVec::<2>::new(f_n[1], f_n[2])),
+        ))
     }
 }
 
@@ -238,7 +258,13 @@ impl<M: Manipulator<N>, const N: usize> TargetDynamicsLaw<M, N> {
             let xc = sp.x_m[i] - x[i];
             let xcd = sp.xd_m_s[i] - xd[i];
             fc[i] = m.f_n[i] - sp.f_n[i];
-            h_out[i] = self.h[i].step(fc[i]);
+            h_out[i] = match sp.h_override[i] {
+                None => self.h[i].step(fc[i]),
+                Some(v) => {
+                    self.h[i].reset();
+                    v
+                }
+            };
             a[i] = sp.xdd_m_s2[i] + self.cfg.kv[i] * xcd + self.cfg.kp[i] * xc - h_out[i] - jdqd[i];
         }
         let (u, near_singular) = solve_damped(

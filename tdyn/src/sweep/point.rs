@@ -14,7 +14,7 @@
 use tdyn_controller::core::safety::SafeReason;
 use tdyn_controller::core::tracker::{Arrivals, Clocking, InputTracker, TrackerConfig};
 use tdyn_controller::core::types::{StateSample, WrenchSample};
-use tdyn_controller::core::{ControllerCore, CycleInput, CycleOutput};
+use tdyn_controller::core::{CycleInput, CycleOutput};
 use tdyn_controller::shell::ports::{
     flags_to_wire, force_from_wire, mode_to_wire, state_from_wire,
 };
@@ -216,7 +216,7 @@ pub fn run(ctrl: &Validated, plant: &ValidatedPlant) -> Result<Ran, String> {
         &first_force,
         0,
     );
-    let mut core = ControllerCore::new(ctrl.core, ctrl.build_law(&first_state.q_rad), ctrl.task);
+    let mut core = ctrl.build_core(&first_state.q_rad);
     let task_cycles = ctrl.task_cycles();
     record.rows.reserve(task_cycles as usize);
     let mut diverged = false;
