@@ -145,9 +145,12 @@ mod tests {
             };
             assert!(r.actual_ns >= r.scheduled_ns);
             assert_eq!(r.deadline_ns, r.scheduled_ns + 1_000_000);
+            // The first release's skips lie before it (a loaded machine woke it late).
+            if first.is_some() {
+                skipped += r.skipped;
+            }
             first.get_or_insert(r.scheduled_ns);
             last = r.scheduled_ns;
-            skipped += r.skipped;
         }
         assert_eq!(last - first.unwrap(), (19 + skipped) * 1_000_000);
     }
