@@ -102,13 +102,40 @@ impl EventLogger {
 
 fn log_until(ring: &Ring, stop: &AtomicBool, hold: u64) {
     let mut last = (0u8, u64::MAX);
+    // Against a free-running controller clock whose torques land near the plant's tick, a
+    // missed torque (held one cycle, then fresh again) comes every few cycles: one hold and
+    // its resumption per second are logged, the rest counted into the next logged one
+    // (plant_status counts every missed torque).
+    let mut last_hold = u64::MAX;
+    let mut quiet_holds = 0u64;
+    let mut hold_quiet = false;
     loop {
         let done = stop.load(Ordering::Relaxed);
         while let Some(e) = ring.pop() {
             // Refusals come in floods: one line per kind and second of them.
-            let quiet = matches!(e.kind, REJECTED | FOREIGN)
+            let mut quiet = matches!(e.kind, REJECTED | FOREIGN)
                 && last.0 == e.kind
                 && e.cycle.saturating_sub(last.1) < 1000;
+            if e.kind == HOLD {
+                hold_quiet = last_hold != u64::MAX && e.cycle.saturating_sub(last_hold) < 1000;
+                quiet = hold_quiet;
+                if hold_quiet {
+                    quiet_holds += 1;
+                } else {
+                    last_hold = e.cycle;
+                    if quiet_holds > 0 {
+                        info!(
+                            "cycle {}: {quiet_holds} more short hold(s) (a torque missed, then fresh again) since the last one logged",
+                            e.cycle
+                        );
+                        quiet_holds = 0;
+                    }
+                }
+            } else if e.kind == RESUMED {
+                quiet = hold_quiet;
+            } else {
+                hold_quiet = false;
+            }
             if !quiet {
                 log_one(&e, hold);
                 last = (e.kind, e.cycle);
