@@ -369,7 +369,12 @@ impl<'a> ControllerLoop<'a> {
         let trace = self.trace(&out, cmd.seq, wire_flags);
         self.ports.publish_trace(&trace);
         if let Some((_, sink)) = &mut self.record {
-            sink.push(row(&out, state, self.tracker.good_force(), wire_flags));
+            sink.push(record_row(
+                &out,
+                state,
+                self.tracker.good_force(),
+                wire_flags,
+            ));
         }
         if self.ports.bus_errors() > 0 && !self.bus_errors_logged {
             events::push(ring, events::BUS_ERROR, 0, self.cycle);
@@ -795,7 +800,14 @@ fn check_found(cfg: &Validated, found: &Found, service: &str, tick: Tick) -> Res
         })
 }
 
-fn row(out: &CycleOutput, state: &StateSample, force: &WrenchSample, flags: u32) -> RecordRow {
+/// The record row of one cycle: what the core computed, the state and force it used, and the
+/// `command_flags` of the torque published (the loop's record and a sweep's worker).
+pub fn record_row(
+    out: &CycleOutput,
+    state: &StateSample,
+    force: &WrenchSample,
+    flags: u32,
+) -> RecordRow {
     let [fx, fy, fz] = force.force_n;
     let [mx, my, mz] = force.moment_nm;
     RecordRow {

@@ -11,14 +11,14 @@
 //! state into the lockstep result, which is why the sweep's `run.csv` of a point is the same
 //! file, byte for byte, as `tdyn run`'s (tests/tests/sweep.rs checks it on the paper).
 
+use tdyn_controller::core::CycleInput;
 use tdyn_controller::core::safety::SafeReason;
 use tdyn_controller::core::tracker::{Arrivals, Clocking, InputTracker, TrackerConfig};
-use tdyn_controller::core::types::{StateSample, WrenchSample};
-use tdyn_controller::core::{CycleInput, CycleOutput};
 use tdyn_controller::shell::ports::{
     flags_to_wire, force_from_wire, mode_to_wire, state_from_wire,
 };
-use tdyn_controller::{LoopSummary, RecordRow, RunRecord, Tick, Validated};
+use tdyn_controller::shell::record_row;
+use tdyn_controller::{LoopSummary, RunRecord, Tick, Validated};
 use tdyn_plant_sim::arm_backend::ArmBackend;
 use tdyn_plant_sim::bridge::keeper::{Apply, KeeperConfig, TorqueKeeper};
 use tdyn_plant_sim::bridge::{Backend, Reading};
@@ -117,29 +117,6 @@ fn samples(
         ..JointState::default()
     };
     (force, state)
-}
-
-/// The record row of a cycle, as the shell writes it.
-fn row(out: &CycleOutput, state: &StateSample, force: &WrenchSample, flags: u32) -> RecordRow {
-    let [fx, fy, fz] = force.force_n;
-    let [mx, my, mz] = force.moment_nm;
-    RecordRow {
-        wrench_world: [fx, fy, fz, mx, my, mz],
-        t_s: out.t_s,
-        state_seq: state.seq,
-        mode: mode_to_wire(out.mode) as u8,
-        flags,
-        q_rad: state.q_rad,
-        qd_rad_s: state.qd_rad_s,
-        x_m: out.x,
-        x_d_m: out.setpoint.x_m,
-        f_n: out.f,
-        f_d_n: out.setpoint.f_n,
-        tau_nm: out.tau_nm,
-        h_out: out.h_out,
-        tool_position_m: out.tool_position_m,
-        rot_err_rad: out.rot_err_rad,
-    }
 }
 
 /// Runs the scenario `ctrl` against `plant` in lockstep to the end of the task. `Err` when the
@@ -257,7 +234,7 @@ pub fn run(ctrl: &Validated, plant: &ValidatedPlant) -> Result<Ran, String> {
             controller_id: CONTROLLER_ID,
             version: PROTOCOL_VERSION,
         };
-        record.rows.push(row(
+        record.rows.push(record_row(
             &out,
             tracker.good_state(),
             tracker.good_force(),
