@@ -191,7 +191,26 @@ fn mujoco_default_soft_contact_still_settles_the_force_at_f_d() {
 #[test]
 fn mujoco_bridge_in_real_time_runs_the_task_to_its_end() {
     let Some(py) = python() else { return };
-    let (figures, summary) = run(&py, "mujoco_realtime", &["--clock", "realtime"]);
+    bridge_common::plant_sim_figures();
+    // A Python plant on this shared 2-vCPU machine stalls now and then for tens of ms (seen:
+    // 60-100 ms, in a clean CI run): the watchdog here waits 200 cycles before safe mode, so
+    // the test asks what it means to (the loop closes and the task runs to its end) and the
+    // stalls of the host are not read as a dead plant. The fault tests keep the default 5.
+    let sb = Sandbox::new("mujoco_realtime_scenario");
+    let scenario = sb.write(
+        "s.toml",
+        &tdyn_tests::edit(
+            &tdyn_tests::paper_scenario(),
+            "stale_cycles = 5",
+            "stale_cycles = 200",
+        ),
+    );
+    let (figures, summary) = run_on(
+        &py,
+        "mujoco_realtime",
+        Some(&scenario),
+        &["--clock", "realtime"],
+    );
     assert_eq!(summary["clock"], "realtime");
     // The task ran to its end in run mode, and the arm did the task: contact, the force at
     // f_d, and back up in free space.
