@@ -7,11 +7,18 @@
 //! configuration's parse and check and the loop itself; there is no process, bus or file per
 //! point. Results are kept by point index, so the outputs are the same bytes whatever
 //! `--jobs` is and whichever worker ran which point.
+//!
+//! Beyond one machine: `--shard I/N` runs one shard and writes a partial result ([`shard`]),
+//! `tdyn sweep merge` joins the shards into the same files ([`merge`]), `tdyn sweep status`
+//! counts their finished points ([`status`]); deploy/slurm/ runs them as a Slurm job array.
 
+pub mod merge;
 pub mod plot;
 pub mod point;
 pub mod predict;
+pub mod shard;
 pub mod spec;
+pub mod status;
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -33,7 +40,11 @@ use spec::{SetSpec, Value};
 
 /// Arguments of `tdyn sweep`.
 #[derive(Debug, Args, Clone)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 pub struct SweepArgs {
+    /// `merge` or `status` of a sharded sweep.
+    #[command(subcommand)]
+    pub command: Option<shard::SweepCmd>,
     /// Scenario file (default: the paper scenario, built in).
     #[arg(long)]
     pub scenario: Option<PathBuf>,
@@ -66,6 +77,13 @@ pub struct SweepArgs {
     /// Print no progress line.
     #[arg(long)]
     pub quiet: bool,
+    /// Run only shard I of N (I from 0): the points i with i % N == I, written as a partial
+    /// result into <out>/shards/ for `tdyn sweep merge` (docs/slurm.md).
+    #[arg(long, value_name = "I/N", value_parser = shard::ShardSpec::parse)]
+    pub shard: Option<shard::ShardSpec>,
+    /// Run nothing: print the number of points (and --shard's share) and the sweep's id.
+    #[arg(long)]
+    pub plan: bool,
 }
 
 /// Exit code of a sweep stopped by ctrl-c (it still writes the points that finished).
@@ -257,6 +275,9 @@ fn run_point(
 
 /// Runs `tdyn sweep`. `stop` is the ctrl-c flag.
 pub fn run(args: &SweepArgs, stop: Arc<AtomicBool>) -> Result<SweepOutcome> {
+    if let Some(c) = &args.command {
+        return c.run();
+    }
     let t0 = Instant::now();
     let (file, text) = scenario::read(args.scenario.as_deref())?;
     let sets: Vec<SetSpec> = args
@@ -296,6 +317,11 @@ pub fn run(args: &SweepArgs, stop: Arc<AtomicBool>) -> Result<SweepOutcome> {
         }
     }
     let points = spec::points(&sets, sample)?;
+    let plan = shard::Plan::new(args, &file, &text, points.len());
+    if args.plan {
+        return Ok(plan.outcome());
+    }
+    let todo = plan.indices();
     let out_dir = match &args.out {
         Some(p) => p.clone(),
         None => {
@@ -314,8 +340,9 @@ pub fn run(args: &SweepArgs, stop: Arc<AtomicBool>) -> Result<SweepOutcome> {
         ))
     })?;
 
-    let n = points.len();
-    let results: Mutex<Vec<Option<PointResult>>> = Mutex::new(vec![None; n]);
+    let partial = plan.open(&out_dir)?;
+    let n = todo.len();
+    let results: Mutex<Vec<Option<PointResult>>> = Mutex::new(vec![None; points.len()]);
     let failure: Mutex<Option<(usize, String)>> = Mutex::new(None);
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
@@ -328,15 +355,19 @@ pub fn run(args: &SweepArgs, stop: Arc<AtomicBool>) -> Result<SweepOutcome> {
                     if stop.load(Ordering::Relaxed) || abort.load(Ordering::Relaxed) {
                         break;
                     }
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    if i >= n {
+                    let Some(&i) = todo.get(next.fetch_add(1, Ordering::Relaxed)) else {
                         break;
-                    }
+                    };
                     let dir = keep.as_ref().map(|d| d.join(format!("{i:04}")));
                     let r = point_text(&base, &sets, &points[i])
                         .and_then(|t| run_point(&file, &t, points[i].clone(), dir.as_deref()));
                     match r {
-                        Ok(r) => results.lock().expect("no worker panics")[i] = Some(r),
+                        Ok(r) => {
+                            if let Some(p) = &partial {
+                                p.append(i, &r);
+                            }
+                            results.lock().expect("no worker panics")[i] = Some(r);
+                        }
                         Err(m) => {
                             let mut f = failure.lock().expect("no worker panics");
                             if f.as_ref().is_none_or(|(j, _)| i < *j) {
@@ -391,6 +422,9 @@ pub fn run(args: &SweepArgs, stop: Arc<AtomicBool>) -> Result<SweepOutcome> {
         .collect();
     let interrupted = finished.len() < n;
     let wall_s = t0.elapsed().as_secs_f64();
+    if let Some(p) = partial {
+        return p.finish(&finished, interrupted, wall_s, jobs.min(n.max(1)));
+    }
     let table = Table::new(&sets, &finished);
     let csv = table.csv();
     write(&out_dir.join("sweep.csv"), csv.as_bytes())?;
