@@ -707,7 +707,7 @@ mod tests {
         all.sort_unstable();
         assert_eq!(all, (0..8).collect::<Vec<_>>());
         assert_eq!(
-            ShardSpec::parse("5/4").unwrap().indices(0),
+            ShardSpec::parse("5/8").unwrap().indices(3),
             Vec::<usize>::new()
         );
         for (bad, part) in [
