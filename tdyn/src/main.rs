@@ -81,7 +81,8 @@ enum Cmd {
     /// Sweep scenario keys (--set KEY=a,b,c | a..b:n | a..b:n:log, a grid or --sample N) in
     /// lockstep on all cores: per point the run's figures, a verdict and the analysis's
     /// prediction; writes sweep.csv, sweep.json and plots. Exit 130 after ctrl-c (the finished
-    /// points are written).
+    /// points are written). Beyond one machine: --shard I/N, then `tdyn sweep merge DIR`
+    /// (`tdyn sweep status DIR` while the shards run; docs/slurm.md).
     Sweep(sweep::SweepArgs),
 }
 

@@ -101,6 +101,9 @@ fn sweep_shards_merge_to_the_single_runs_bytes_and_bad_shards_are_named() {
     let sb = Sandbox::new("shards");
     let want = single(&sb);
     let out = sb.dir.join("sharded");
+    std::fs::create_dir_all(&out).unwrap();
+    let status = ok(&sb, &["status", out.to_str().unwrap()]);
+    assert!(status.contains("no shard has started yet"), "{status}");
     for i in 0..4 {
         shard(&sb, &out, i, 4, &[]);
     }

@@ -207,7 +207,7 @@ pub struct Header {
     pub points_in_shard: usize,
     /// `--figure` (the heat map's figure; the merge draws with it).
     pub figure: Option<String>,
-    /// `SLURM_JOB_ID` of the array task that ran it, if any (for `tdyn sweep status`).
+    /// The Slurm job that ran it (`<array job>_<task>` of an array task), if any.
     pub slurm_job: Option<String>,
     /// When the shard started (Unix seconds).
     pub started_unix_s: u64,
@@ -471,7 +471,14 @@ impl Plan {
             points_total: self.total,
             points_in_shard: spec.indices(self.total).len(),
             figure: self.figure.clone(),
-            slurm_job: std::env::var("SLURM_JOB_ID").ok(),
+            // An array task as squeue names it (<array job>_<task>), else the job's id.
+            slurm_job: match (
+                std::env::var("SLURM_ARRAY_JOB_ID"),
+                std::env::var("SLURM_ARRAY_TASK_ID"),
+            ) {
+                (Ok(a), Ok(t)) => Some(format!("{a}_{t}")),
+                _ => std::env::var("SLURM_JOB_ID").ok(),
+            },
             started_unix_s: SystemTime::now()
                 .duration_since(UNIX_EPOCH)
                 .map_or(0, |d| d.as_secs()),

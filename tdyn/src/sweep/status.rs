@@ -22,8 +22,22 @@ pub struct StatusArgs {
 
 /// Runs `tdyn sweep status`: one line per shard, then the total.
 pub fn run(args: &StatusArgs) -> Result<SweepOutcome> {
-    let paths = find_partials(&args.dirs)?;
     let mut text = String::new();
+    let mut paths = Vec::new();
+    for d in &args.dirs {
+        match find_partials(std::slice::from_ref(d)) {
+            Ok(p) => paths.extend(p),
+            // A sweep folder whose shards wait in the queue: nothing written yet.
+            Err(_) if d.is_dir() => {
+                let _ = writeln!(
+                    text,
+                    "{}: no shard has started yet (no shards/shard-I-of-N.jsonl)",
+                    d.display()
+                );
+            }
+            Err(e) => return Err(e.into()),
+        }
+    }
     let mut partials: Vec<Partial> = Vec::new();
     for p in &paths {
         match read_partial(p) {
@@ -82,7 +96,7 @@ pub fn run(args: &StatusArgs) -> Result<SweepOutcome> {
                         left_s = left_s.max(left);
                     }
                     format!(
-                        "running for {} s{}",
+                        "running (or stopped: no end mark yet), started {} s ago{}",
                         now.saturating_sub(ph.started_unix_s),
                         if got > 0 {
                             format!(", about {left:.0} s left at its pace")
