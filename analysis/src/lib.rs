@@ -44,5 +44,7 @@ pub use report::{
     AxisReport, DelayBound, Report, SampledModel, SensitivityReport, SensitivitySummary,
     analyze_axis, analyze_axis_sampled, analyze_axis_sampled_free, analyze_axis_with_delay,
 };
-pub use sampled::{ForceFilter, MAX_DELAY_CYCLES, SampledBound, SampledLoop, SampledVerdict};
+pub use sampled::{
+    ForceFilter, MAX_DELAY_CYCLES, SampledBound, SampledLoop, SampledStep, SampledVerdict,
+};
 pub use tf::{PeakGain, TfError, TransferFunction, bode};

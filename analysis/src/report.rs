@@ -116,6 +116,12 @@ pub struct AxisReport {
     pub m_eff_kg: Option<f64>,
     /// Whole cycles of torque delay the verdict assumes.
     pub torque_delay_cycles: usize,
+    /// And the fraction of a cycle on top of them, `[0, 1)`.
+    pub torque_delay_fraction: f64,
+    /// The environment is stiffer than the first bound (`max_stable_ke_discrete`), so the
+    /// verdict is unstable even if the poles at this stiffness are inside the unit circle (a
+    /// window above an unstable band).
+    pub beyond_first_bound: bool,
     /// Whole cycles of sensor delay the verdict assumes.
     pub sensor_delay_cycles: usize,
     /// The stiffest environment the sampled search looked at (N/m): a `null` bound means
@@ -182,14 +188,16 @@ pub fn analyze_axis_sampled(
 ) -> Result<AxisReport, AnalysisError> {
     let l = ContactLoop::new(axis, env)?;
     let v = l.sampled_verdict(lp)?;
-    let b = l.max_stable_ke_sampled(lp, stop)?;
+    // The first bound (stable from soft contact up): a window of stability above an
+    // unstable band is no operating point, so the verdict is unstable there too.
+    let b = l.first_stable_ke_sampled(lp, stop)?;
     let mut table = Vec::with_capacity(extra_torque_delays.len());
     for &extra in extra_torque_delays {
         let d = lp.torque_delay_cycles + extra;
         let bound = if extra == 0 {
             b
         } else {
-            l.max_stable_ke_sampled(&lp.with_delays(d, lp.sensor_delay_cycles), stop)?
+            l.first_stable_ke_sampled(&lp.with_delays(d, lp.sensor_delay_cycles), stop)?
         };
         table.push(DelayBound {
             extra_torque_delay_cycles: extra,
@@ -203,8 +211,15 @@ pub fn analyze_axis_sampled(
     r.m_eff_kg = lp.m_eff_kg.is_finite().then_some(lp.m_eff_kg);
     r.extra_delay_samples = lp.torque_delay_cycles;
     r.torque_delay_cycles = lp.torque_delay_cycles;
+    r.torque_delay_fraction = lp.torque_delay_fraction;
     r.sensor_delay_cycles = lp.sensor_delay_cycles;
     r.ke_search_max_n_per_m = b.search_max_n_per_m;
+    r.beyond_first_bound = match b.bound {
+        crate::contact::StiffnessBound::Max(k) => env.ke_n_per_m > k,
+        crate::contact::StiffnessBound::NeverStable => true,
+        crate::contact::StiffnessBound::Unbounded => false,
+    };
+    r.stable_discrete &= !r.beyond_first_bound;
     r.max_stable_ke_by_extra_delay = table;
     Ok(r)
 }
@@ -237,6 +252,7 @@ pub fn analyze_axis_sampled_free(
             max_stable_ke: None,
         })
         .collect();
+    r.torque_delay_fraction = lp.torque_delay_fraction;
     r.environment_along_axis = false;
     Ok(r)
 }
@@ -277,6 +293,8 @@ fn continuous_part(
         sampled_model: SampledModel::RigidArm,
         m_eff_kg: None,
         torque_delay_cycles: 0,
+        torque_delay_fraction: 0.0,
+        beyond_first_bound: false,
         sensor_delay_cycles: 0,
         ke_search_max_n_per_m: KE_SEARCH_MAX,
         max_stable_ke_by_extra_delay: Vec::new(),

@@ -125,6 +125,10 @@ pub struct SampledLoop {
     pub m_eff_kg: f64,
     /// Whole cycles between computing a torque and the plant applying it (0 for lockstep).
     pub torque_delay_cycles: usize,
+    /// The part of a cycle, in `[0, 1)`, by which the torque is later still: over each period
+    /// the plant holds the previous torque for this fraction of it and the new one after
+    /// (a torque that takes effect when it arrives, within the period). 0: whole cycles only.
+    pub torque_delay_fraction: f64,
     /// Whole cycles by which the force the law reads is older than the state.
     pub sensor_delay_cycles: usize,
     /// Low-pass in the force path.
@@ -140,9 +144,26 @@ impl SampledLoop {
             discretization,
             m_eff_kg,
             torque_delay_cycles: 0,
+            torque_delay_fraction: 0.0,
             sensor_delay_cycles: 0,
             force_filter: ForceFilter::None,
         }
+    }
+
+    /// The same loop with a torque delay of `delay_cycles` cycles, whole or not (a fraction
+    /// within 1e-9 of a whole number is taken as that number); the sensor delay is kept.
+    pub fn with_torque_delay(self, delay_cycles: f64) -> Self {
+        let (whole, fraction) = split_cycles(delay_cycles);
+        SampledLoop {
+            torque_delay_cycles: whole,
+            torque_delay_fraction: fraction,
+            ..self
+        }
+    }
+
+    /// The whole torque delay in cycles (whole plus fraction).
+    pub fn torque_delay(&self) -> f64 {
+        self.torque_delay_cycles as f64 + self.torque_delay_fraction
     }
 
     /// The same loop with the given delays.
@@ -171,6 +192,14 @@ impl SampledLoop {
                 name: "m_eff_kg",
                 value: m,
                 expected: "an effective mass from 1e-3 kg to 1e9 kg (or infinity for the rigid-arm model)",
+            });
+        }
+        let fr = self.torque_delay_fraction;
+        if !(fr.is_finite() && (0.0..1.0).contains(&fr)) {
+            return Err(AnalysisError::OutOfRange {
+                name: "torque_delay_fraction",
+                value: fr,
+                expected: "a fraction of a cycle in [0, 1) (whole cycles go in torque_delay_cycles)",
             });
         }
         for (name, d) in [
@@ -216,6 +245,21 @@ impl SampledLoop {
     }
 }
 
+/// `delay_cycles` as whole cycles and a fraction in `[0, 1)`; a value within 1e-9 of a whole
+/// number is that number, and a negative or non-finite one gives a fraction the model refuses
+/// (so [`SampledLoop::validate`] names it).
+pub fn split_cycles(delay_cycles: f64) -> (usize, f64) {
+    if !(delay_cycles.is_finite() && delay_cycles >= 0.0) {
+        return (0, if delay_cycles.is_nan() { f64::NAN } else { -1.0 });
+    }
+    let nearest = delay_cycles.round();
+    if (delay_cycles - nearest).abs() < 1e-9 {
+        return (nearest as usize, 0.0);
+    }
+    let whole = delay_cycles.floor();
+    (whole as usize, delay_cycles - whole)
+}
+
 fn check_cutoff(w: f64) -> Result<(), AnalysisError> {
     if w.is_finite() && (1e-3..=1e9).contains(&w) {
         Ok(())
@@ -257,7 +301,83 @@ impl SampledBound {
     }
 }
 
+/// The sampled loop's answer to a step of the desired force (see
+/// [`ContactLoop::sampled_step_response`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SampledStep {
+    /// Sample instants \[s\], from 0 (the step).
+    pub t_s: Vec<f64>,
+    /// The force the plant publishes at each instant \[N\] (the linearized loop about the
+    /// operating point: 0 before the step).
+    pub f_n: Vec<f64>,
+}
+
+/// Where [`ContactLoop::first_stable_ke_sampled`] starts: a soft contact \[N/m\].
+pub const SOFT_KE_N_PER_M: f64 = 1e3;
+
 impl ContactLoop {
+    /// The first bound: the stiffest environment up to which the sampled loop is stable all
+    /// the way from soft contact ([`SOFT_KE_N_PER_M`], or this loop's `K_E` if softer), with
+    /// this loop's `M_E` and `C_E`. A stiffer environment is unstable even where the loop is
+    /// stable again in a window above an unstable band: an impact, which makes and breaks the
+    /// one-sided contact, sweeps the loop through the band (so it is no operating point).
+    pub fn first_stable_ke_sampled(
+        &self,
+        lp: &SampledLoop,
+        stop: Option<&AtomicBool>,
+    ) -> Result<SampledBound, AnalysisError> {
+        let env = self.environment();
+        let soft = Environment {
+            ke_n_per_m: SOFT_KE_N_PER_M.min(env.ke_n_per_m),
+            ..*env
+        };
+        ContactLoop::new(self.axis(), &soft)?.max_stable_ke_sampled(lp, stop)
+    }
+
+    /// Stable at this loop's `K_E` and below the first bound
+    /// ([`ContactLoop::first_stable_ke_sampled`]).
+    pub fn stable_below_first_bound(
+        &self,
+        lp: &SampledLoop,
+        stop: Option<&AtomicBool>,
+    ) -> Result<bool, AnalysisError> {
+        let ke = self.environment().ke_n_per_m;
+        Ok(match self.first_stable_ke_sampled(lp, stop)?.bound {
+            StiffnessBound::Unbounded => self.sampled_verdict(lp)?.stable,
+            StiffnessBound::Max(k) => ke <= k,
+            StiffnessBound::NeverStable => false,
+        })
+    }
+
+    /// The sampled loop as it runs (its delays included) after the desired force steps to
+    /// `f_d_n` at sample 0: the force the plant publishes at each of `samples` instants.
+    pub fn sampled_step_response(
+        &self,
+        lp: &SampledLoop,
+        f_d_n: f64,
+        samples: usize,
+    ) -> Result<SampledStep, AnalysisError> {
+        if !f_d_n.is_finite() || !(2..=1_000_000).contains(&samples) {
+            return Err(AnalysisError::BadArgument(
+                "the sampled step response needs a finite step and 2 to 1e6 samples",
+            ));
+        }
+        let (m, y) = Model::new(self, lp)?.matrix_with(self.environment(), true)?;
+        let n = m.nrows();
+        let mut x = DVector::<f64>::zeros(n);
+        x[n - 1] = f_d_n;
+        let mut out = SampledStep {
+            t_s: Vec::with_capacity(samples),
+            f_n: Vec::with_capacity(samples),
+        };
+        for k in 0..samples {
+            out.t_s.push(k as f64 * lp.period_s);
+            out.f_n.push((&y * &x)[0]);
+            x = &m * &x;
+        }
+        Ok(out)
+    }
+
     /// State-transition matrix of the sampled loop (see the [module](self) for the model).
     pub fn sampled_matrix(&self, lp: &SampledLoop) -> Result<DMatrix<f64>, AnalysisError> {
         Model::new(self, lp)?.matrix(self.environment())
@@ -427,6 +547,8 @@ struct Model {
     lp: Option<StateSpace>,
     ds: usize,
     dt: usize,
+    /// The fraction of a period the previous torque is still held (0: whole cycles only).
+    frac: f64,
 }
 
 impl Model {
@@ -480,6 +602,7 @@ impl Model {
             lp: lp_ss,
             ds: lp.sensor_delay_cycles,
             dt: lp.torque_delay_cycles,
+            frac: lp.torque_delay_fraction,
         })
     }
 
@@ -494,10 +617,39 @@ impl Model {
     /// period: `x(k+1) = Phi x(k) + Gamma r_k`, states `[z, zd, l...]`. Also returns the rows
     /// that give the contact force `f = Cf x + Df r` (used by the no-low-pass reading).
     fn plant(&self, env: &Environment) -> Result<(DMatrix<f64>, DVector<f64>), AnalysisError> {
+        self.plant_over(env, self.period_s)
+    }
+
+    /// The plant over one period with the torque switching within it: `x(k+1) = Phi x(k) +
+    /// Gamma_new r_new + Gamma_old r_old`, the old input held for `frac T`, the new one for
+    /// the rest: `Gamma_new = Gamma((1 - frac) T)`, `Gamma_old = Phi((1 - frac) T)
+    /// Gamma(frac T)` (exact: the state is continuous at the switch). `Gamma_old` is `None`
+    /// without a fraction.
+    #[allow(clippy::type_complexity)]
+    fn plant_split(
+        &self,
+        env: &Environment,
+    ) -> Result<(DMatrix<f64>, DVector<f64>, Option<DVector<f64>>), AnalysisError> {
+        let (phi, gamma) = self.plant(env)?;
+        if self.frac == 0.0 {
+            return Ok((phi, gamma, None));
+        }
+        let t = self.period_s;
+        let (phi_late, gamma_new) = self.plant_over(env, (1.0 - self.frac) * t)?;
+        let (_, gamma_early) = self.plant_over(env, self.frac * t)?;
+        let gamma_old = &phi_late * gamma_early;
+        Ok((phi, gamma_new, Some(gamma_old)))
+    }
+
+    /// [`Model::plant`] over `t` seconds instead of one period.
+    fn plant_over(
+        &self,
+        env: &Environment,
+        t: f64,
+    ) -> Result<(DMatrix<f64>, DVector<f64>), AnalysisError> {
         let (ratio, k_over, c_over) = self.mass_terms(env);
         let nl = self.lp.as_ref().map_or(0, |s| s.a.nrows());
         let nx = 2 + nl;
-        let t = self.period_s;
         // Continuous: zdd = ratio r - c_over zd - k_over z;
         // f = ratio (K_E z + C_E zd + M_E r); l' = Al l + Bl f.
         let mut aug = DMatrix::<f64>::zeros(nx + 1, nx + 1);
@@ -557,19 +709,35 @@ impl Model {
     }
 
     fn matrix(&self, env: &Environment) -> Result<DMatrix<f64>, AnalysisError> {
-        let (phi, gamma) = self.plant(env)?;
+        Ok(self.matrix_with(env, false)?.0)
+    }
+
+    /// The loop's matrix and the row that reads the plant's sensed force at instant k; with
+    /// `setpoint`, one more state holds a constant desired force `f_d` (`H` then sees
+    /// `f_s - f_d`), for the step response.
+    fn matrix_with(
+        &self,
+        env: &Environment,
+        setpoint: bool,
+    ) -> Result<(DMatrix<f64>, RowDVector<f64>), AnalysisError> {
+        let (phi, gamma, gamma_old) = self.plant_split(env)?;
         let (ratio, _, _) = self.mass_terms(env);
         let nx = phi.nrows();
         let nl = nx - 2;
         let nh = self.h.a.nrows();
         let nf = self.f.a.nrows();
         let (ds, dt) = (self.ds, self.dt);
+        // With a fraction, the queue of past inputs holds one more: r_{k - dt - 1}, still
+        // held over the start of period k.
+        let nq = dt + usize::from(gamma_old.is_some());
         // Without a continuous low-pass and with M_E != 0 the reading depends on the input
         // held over the last period.
         let has_rp = self.lp.is_none() && env.me_kg != 0.0;
         let (ix, ih, iff) = (0, nx, nx + nh);
-        let (is, iq, ir) = (iff + nf, iff + nf + ds, iff + nf + ds + dt);
-        let n = ir + usize::from(has_rp);
+        let (is, iq) = (iff + nf, iff + nf + ds);
+        let ir = iq + nq;
+        let ic = ir + usize::from(has_rp);
+        let n = ic + usize::from(setpoint);
         let e = |i: usize| {
             let mut r = RowDVector::<f64>::zeros(n);
             r[i] = 1.0;
@@ -604,7 +772,10 @@ impl Model {
         for j in 0..nf {
             filtered[iff + j] += self.f.c[j];
         }
-        let f_h = filtered.clone();
+        let mut f_h = filtered.clone();
+        if setpoint {
+            f_h[ic] -= 1.0;
+        }
         let f_feed = if self.compensator_only {
             published.clone()
         } else {
@@ -624,6 +795,9 @@ impl Model {
         let mut m = DMatrix::<f64>::zeros(n, n);
         for i in 0..nx {
             let mut row = &applied * gamma[i];
+            if let Some(g) = &gamma_old {
+                row[iq + dt] += g[i];
+            }
             for j in 0..nx {
                 row[ix + j] += phi[(i, j)];
             }
@@ -649,16 +823,19 @@ impl Model {
                 m.set_row(is + i, &e(is + i - 1));
             }
         }
-        if dt > 0 {
+        if nq > 0 {
             m.set_row(iq, &r);
-            for i in 1..dt {
+            for i in 1..nq {
                 m.set_row(iq + i, &e(iq + i - 1));
             }
         }
         if has_rp {
             m.set_row(ir, &applied);
         }
-        Ok(m)
+        if setpoint {
+            m[(ic, ic)] = 1.0;
+        }
+        Ok((m, y_now))
     }
 }
 

@@ -46,6 +46,8 @@ fn main() {
     let opts = RunnerOptions {
         bus: BusConfig::from_flag_or_env(None).expect("prefix"), // $TDYN_PREFIX or "tdyn"
         clock: Clock::Realtime,
+        // A real drive applies a set-point when it comes (Backend::apply_arriving's default).
+        torque_timing: Default::default(),
         period_ns: 1_000_000,
         hold_cycles: 20,
         safe_damping: [2.0; MAX_DOF],

@@ -51,6 +51,63 @@ impl core::str::FromStr for Clock {
     }
 }
 
+/// When a torque takes effect on a plant with its own (real-time) clock: `[plant]
+/// torque_timing`. A lockstep plant ignores it: there the torque answering state k acts over
+/// period k, later only by the study options `torque_delay_cycles` and `torque_delay_s`.
+#[derive(Debug, Clone, Copy, Default, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum TorqueTiming {
+    /// At its arrival within the period, resolved to the RK4 substep; the previous torque is
+    /// held before it (a drive that applies a set-point when it comes). The default.
+    #[default]
+    Arrival,
+    /// At the plant's next tick: the torque answering state k acts over period k + 1 (a
+    /// drive synchronised to a SYNC signal, e.g. EtherCAT cyclic synchronous torque).
+    NextTick,
+    /// Over the whole period k, whenever it came within it: an idealisation (the arm never
+    /// feels the loop's latency), kept to compare with.
+    Period,
+}
+
+impl TorqueTiming {
+    /// The name in the scenario file.
+    pub fn name(self) -> &'static str {
+        match self {
+            TorqueTiming::Arrival => "arrival",
+            TorqueTiming::NextTick => "next_tick",
+            TorqueTiming::Period => "period",
+        }
+    }
+}
+
+/// `[plant] substeps`: a count, or `"auto"`: the fewest that resolve the stiffest contact
+/// (see [`crate::physics::MAX_OMEGA_STEP`]), and never fewer than 10 kHz worth (SPEC section 2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Substeps {
+    /// This many RK4 substeps per period.
+    Count(u32),
+    /// Chosen from the environment at validation.
+    Auto,
+}
+
+impl<'de> Deserialize<'de> for Substeps {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        use serde::de::Error;
+        match toml::Value::deserialize(d)? {
+            toml::Value::Integer(n) => u32::try_from(n).map(Substeps::Count).map_err(|_| {
+                D::Error::custom(format!(
+                    "substeps = {n}: give a count from 1 to {MAX_SUBSTEPS}, or \"auto\""
+                ))
+            }),
+            toml::Value::String(s) if s == "auto" => Ok(Substeps::Auto),
+            other => Err(D::Error::custom(format!(
+                "substeps = {other}: give a whole number of RK4 substeps per period (10 for \
+                 10 kHz at 1 kHz), or \"auto\" to take the fewest the contact needs"
+            ))),
+        }
+    }
+}
+
 /// `[plant.bridge]`: what the runner does with the torques it gets (any backend): its own
 /// limits, and what happens when torques stop coming.
 #[derive(Debug, Clone, Deserialize, PartialEq)]
@@ -87,8 +144,11 @@ pub struct PlantConfig {
     pub clock: Clock,
     /// Publish period [s].
     pub period_s: f64,
-    /// RK4 substeps per period.
-    pub substeps: u32,
+    /// RK4 substeps per period, or `"auto"`.
+    pub substeps: Substeps,
+    /// When a torque takes effect (real-time clock only; default `arrival`).
+    #[serde(default)]
+    pub torque_timing: TorqueTiming,
     /// The true arm: the planar two-link arm's parameters, or an arm from a URDF file.
     pub arm: PlantArm,
     /// Start pose of the planar arm (tip position and elbow branch).
@@ -113,6 +173,10 @@ pub struct PlantConfig {
     /// Study option: torques applied this many cycles late (default 0, at most 16).
     #[serde(default)]
     pub torque_delay_cycles: u32,
+    /// Study option: a further torque delay in seconds, fractions of a cycle resolved to the
+    /// substep (default 0; planar arm): a lockstep run with a measured latency.
+    #[serde(default)]
+    pub torque_delay_s: f64,
     /// Study option: force readings published this many cycles late (default 0, at most 16).
     #[serde(default)]
     pub sensor_delay_cycles: u32,
@@ -220,6 +284,8 @@ pub struct ValidatedPlant {
     pub period_ns: u64,
     /// Period of the real-time clock [ns]: `period_ns` shortened by `clock_ppm`.
     pub clock_period_ns: u64,
+    /// RK4 substeps per period (`"auto"` resolved).
+    pub substeps: u32,
     /// Where it came from.
     pub file: String,
 }
@@ -239,13 +305,14 @@ impl ValidatedPlant {
         let p = parsed.plant;
         let at = |e: KeyError| e.in_file(file, "plant");
         check::within("period_s", p.period_s, 1e-5, 0.1, "s (0.001 for 1 kHz)").map_err(at)?;
-        check::count(
-            "substeps",
-            u64::from(p.substeps),
-            1,
-            u64::from(MAX_SUBSTEPS),
-        )
-        .map_err(at)?;
+        let substeps = match p.substeps {
+            Substeps::Count(n) => {
+                check::count("substeps", u64::from(n), 1, u64::from(MAX_SUBSTEPS)).map_err(at)?;
+                n
+            }
+            // Resolved below, from the environment; the floor until then.
+            Substeps::Auto => auto_floor(p.period_s),
+        };
         let (kind, dof) = match &p.arm {
             PlantArm::Planar(params) => {
                 let need = |key: &str| {
@@ -276,17 +343,33 @@ impl ValidatedPlant {
                         arm.inertia_kgm2[i] *= s;
                     }
                 }
-                let sim = SimConfig {
+                let mut sim = SimConfig {
                     period_s: p.period_s,
-                    substeps: p.substeps,
+                    substeps,
                     arm,
                     environment: p.environment.ok_or_else(|| need("environment"))?,
                     start: p.start.ok_or_else(|| need("start"))?,
                     sensor: p.sensor,
                     load_n: p.load_n,
                     torque_delay_cycles: p.torque_delay_cycles,
+                    torque_delay_s: p.torque_delay_s,
                     sensor_delay_cycles: p.sensor_delay_cycles,
                 };
+                if p.substeps == Substeps::Auto {
+                    sim.substeps = sim.needed_substeps(substeps);
+                    if sim.substeps > MAX_SUBSTEPS {
+                        return Err(ConfigError::new(
+                            file,
+                            "plant.substeps",
+                            format!(
+                                "\"auto\" needs {} substeps per period for this contact, beyond the \
+                                 {MAX_SUBSTEPS} the plant runs: soften the environment or \
+                                 shorten period_s",
+                                sim.substeps
+                            ),
+                        ));
+                    }
+                }
                 sim.validate().map_err(at)?;
                 (PlantKind::Planar(sim), 2)
             }
@@ -321,7 +404,16 @@ impl ValidatedPlant {
                         "is for the planar arm; an arm from a URDF file takes mass_scale in [plant.arm]",
                     ));
                 }
-                if p.torque_delay_cycles != 0 || p.sensor_delay_cycles != 0 {
+                if p.substeps == Substeps::Auto {
+                    return Err(ConfigError::new(
+                        file,
+                        "plant.substeps",
+                        "\"auto\" is available for the planar arm only: give a count (plant-sim \
+                         names the fewest the table needs)",
+                    ));
+                }
+                if p.torque_delay_cycles != 0 || p.sensor_delay_cycles != 0 || p.torque_delay_s != 0.0
+                {
                     return Err(ConfigError::new(
                         file,
                         "plant.torque_delay_cycles",
@@ -333,7 +425,7 @@ impl ValidatedPlant {
                     .map_err(|e| ConfigError::new(file, "plant.arm", e.to_string()))?;
                 let sim = ArmSimConfig {
                     period_s: p.period_s,
-                    substeps: p.substeps,
+                    substeps,
                     start_q_rad: p.start_q_rad.clone().ok_or_else(|| {
                         ConfigError::new(
                             file,
@@ -390,7 +482,12 @@ impl ValidatedPlant {
         p.rt.validate()
             .map_err(|m| ConfigError::new(file, "plant.rt", m))?;
         check::within("clock_ppm", p.clock_ppm, -1000.0, 1000.0, "ppm").map_err(at)?;
+        let substeps = match &kind {
+            PlantKind::Planar(sim) => sim.substeps,
+            PlantKind::Urdf { sim, .. } => sim.substeps,
+        };
         Ok(ValidatedPlant {
+            substeps,
             period_ns: (p.period_s * 1e9).round() as u64,
             clock_period_ns: (p.period_s * 1e9 / (1.0 + p.clock_ppm * 1e-6)).round() as u64,
             dof,
@@ -401,6 +498,17 @@ impl ValidatedPlant {
             raw: p,
             file: file.to_string(),
         })
+    }
+}
+
+/// The fewest substeps `"auto"` takes: 10 kHz worth (SPEC section 2: the plant integrates at
+/// 10 kHz or finer), at least 1.
+fn auto_floor(period_s: f64) -> u32 {
+    let n = (period_s * 1e4 - 1e-9).ceil();
+    if n.is_finite() && n >= 1.0 {
+        (n.min(f64::from(MAX_SUBSTEPS))) as u32
+    } else {
+        1
     }
 }
 
@@ -435,6 +543,37 @@ mod tests {
         let text = PAPER_SCENARIO.replacen("substeps = 10", "substeps = 1", 1);
         let e = ValidatedPlant::from_text("s.toml", &text).unwrap_err();
         assert!(e.key.contains("substeps"), "{e}");
+    }
+
+    #[test]
+    fn auto_substeps_take_what_the_contact_needs_and_never_fewer_than_10_khz() {
+        let auto = PAPER_SCENARIO.replacen("substeps = 10", "substeps = \"auto\"", 1);
+        let v = ValidatedPlant::from_text("s.toml", &auto).unwrap();
+        assert_eq!(v.substeps, 10);
+        assert_eq!(v.planar().unwrap().substeps, 10);
+        let stiff = auto.replacen(
+            "stiffness_n_per_m = 1.0e6   # K_E",
+            "stiffness_n_per_m = 1.0e9",
+            1,
+        );
+        let v = ValidatedPlant::from_text("s.toml", &stiff).unwrap();
+        // sqrt(1e9 / (35/12)) * 1e-3 / 0.1 = 185.2
+        assert_eq!(v.substeps, 186);
+        let bad = PAPER_SCENARIO.replacen("substeps = 10", "substeps = \"many\"", 1);
+        let e = ValidatedPlant::from_text("s.toml", &bad).unwrap_err();
+        assert!(e.to_string().contains("\"auto\""), "{e}");
+    }
+
+    #[test]
+    fn torque_timing_defaults_to_arrival_and_names_the_choices() {
+        let v = ValidatedPlant::from_text("paper", PAPER_SCENARIO).unwrap();
+        assert_eq!(v.raw.torque_timing, TorqueTiming::Arrival);
+        let t = PAPER_SCENARIO.replacen("substeps = 10", "substeps = 10\ntorque_timing = \"next_tick\"", 1);
+        let v = ValidatedPlant::from_text("s.toml", &t).unwrap();
+        assert_eq!(v.raw.torque_timing, TorqueTiming::NextTick);
+        let t = PAPER_SCENARIO.replacen("substeps = 10", "substeps = 10\ntorque_timing = \"soon\"", 1);
+        let e = ValidatedPlant::from_text("s.toml", &t).unwrap_err();
+        assert!(e.to_string().contains("arrival"), "{e}");
     }
 
     #[test]

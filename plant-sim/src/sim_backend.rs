@@ -5,6 +5,7 @@ use tdyn_protocol::{MAX_DOF, plant_flags};
 
 use crate::bridge::{Backend, Reading};
 use crate::physics::Sim;
+use crate::physics::config::substeps_of;
 
 /// The paper's arm and environment behind the runner.
 #[derive(Debug)]
@@ -54,6 +55,13 @@ impl Backend for SimBackend {
 
     fn apply(&mut self, tau_nm: &[f64; MAX_DOF]) {
         self.sim.step(&JointVec::<2>::new(tau_nm[0], tau_nm[1]));
+    }
+
+    fn apply_arriving(&mut self, tau_nm: &[f64; MAX_DOF], arrival: f64) {
+        let h = self.sim.period_s() / f64::from(self.sim.substeps().max(1));
+        let j = substeps_of(arrival * self.sim.period_s(), h).min(u64::from(self.sim.substeps()));
+        self.sim
+            .step_arriving(&JointVec::<2>::new(tau_nm[0], tau_nm[1]), j as u32);
     }
 
     fn hold(&mut self) {

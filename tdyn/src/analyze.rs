@@ -19,16 +19,17 @@ use clap::Args;
 use plotters::prelude::*;
 use serde::{Deserialize, Serialize};
 use tdyn_analysis::{
-    AnalysisError, AxisReport, AxisSpec, ContactLoop, Discretization, Environment, Report,
+    AnalysisError, AxisReport, AxisSpec, C64, ContactLoop, Discretization, Environment, Report,
     SampledLoop, SensitivitySummary, StepInput, StepResponse, Tracking, TransferFunction,
     analyze_axis_sampled, analyze_axis_sampled_free, bode,
 };
 use tdyn_controller::Tick;
+use tdyn_controller::config::stability;
 use tdyn_controller::config::{
     ControllerConfig, PAPER_SCENARIO, PLANAR2_AXES, parse_toml, read_scenario_text,
 };
 use tdyn_model::TwoLinkParams;
-use tdyn_plant_sim::config::Clock;
+use tdyn_plant_sim::config::{Clock, TorqueTiming};
 use tdyn_plant_sim::physics::EnvironmentConfig;
 use tdyn_plant_sim::physics::delay::MAX_DELAY_CYCLES;
 
@@ -125,7 +126,10 @@ struct PlantFilePart {
 struct PlantPart {
     environment: Option<EnvironmentConfig>,
     clock: Option<Clock>,
+    torque_timing: Option<String>,
     torque_delay_cycles: Option<u32>,
+    torque_delay_s: Option<f64>,
+    substeps: Option<toml::Value>,
     sensor_delay_cycles: Option<u32>,
 }
 
@@ -152,8 +156,14 @@ pub struct Timing {
     pub plant_torque_delay_cycles: usize,
     /// The plant's sensor delay study option.
     pub plant_sensor_delay_cycles: usize,
-    /// Total torque delay the verdict assumes.
+    /// When a real-time plant applies a torque (`arrival`, `next_tick`, `period`).
+    pub torque_timing: &'static str,
+    /// The plant's `torque_delay_s` study option as the plant resolves it, in cycles.
+    pub plant_torque_delay_s_cycles: f64,
+    /// Total torque delay the verdict assumes, whole cycles.
     pub torque_delay_cycles: usize,
+    /// And the fraction of a cycle on top, `[0, 1)`.
+    pub torque_delay_fraction: f64,
     /// Total sensor delay the verdict assumes.
     pub sensor_delay_cycles: usize,
     /// Why, in words.
@@ -171,6 +181,8 @@ pub struct AxisAnalysis {
     pub spec: AxisSpec,
     /// The library's report.
     pub report: AxisReport,
+    /// The sampled loop the verdict is for (period, delays, effective mass, force filter).
+    pub sampled: SampledLoop,
 }
 
 /// Everything `tdyn analyze` found.
@@ -355,6 +367,21 @@ pub fn analyze(args: &AnalyzeArgs, stop: &AtomicBool) -> Result<Analysis> {
             contact_pose_m[0], contact_pose_m[1]
         ))
     })?;
+    // The lightest pose of the task's path, when the files hold a whole scenario: the loop is
+    // stiffest there (the start pose alone was 25 % optimistic on the paper's slide).
+    let candidates = [Some((controller_source.clone(), controller_text.clone())), scenario.clone()];
+    let path = candidates
+        .iter()
+        .flatten()
+        .find_map(|(f, t)| path_pose(f, t, model).map(|p| (f.clone(), p)));
+    let (contact_pose_m, contact_pose_source, m_eff) = match path {
+        Some((file, (pose, t, m))) => (
+            pose,
+            format!("the lightest pose of {file}'s task path, at t = {t:.2} s (sampled every 10 ms)"),
+            m,
+        ),
+        None => (contact_pose_m, contact_pose_source, m_eff),
+    };
     // The force low-pass is part of the loop: its lag changes the stiffest stable contact.
     let force_filter =
         tdyn_controller::config::validate::force_filter(&controller).map_err(|e| {
@@ -387,6 +414,9 @@ pub fn analyze(args: &AnalyzeArgs, stop: &AtomicBool) -> Result<Analysis> {
             force_filter,
             ..SampledLoop::new(controller.period_s, controller.discretization, m_eff[i])
                 .with_delays(timing.torque_delay_cycles, timing.sensor_delay_cycles)
+                .with_torque_delay(
+                    timing.torque_delay_cycles as f64 + timing.torque_delay_fraction,
+                )
         };
         let report = if *name == CONTACT_AXIS {
             analyze_axis_sampled(&spec, &env, &lp, &EXTRA_DELAYS, Some(stop))
@@ -408,6 +438,7 @@ pub fn analyze(args: &AnalyzeArgs, stop: &AtomicBool) -> Result<Analysis> {
             name: name.clone(),
             spec,
             report,
+            sampled: lp,
         });
     }
     Ok(Analysis {
@@ -422,6 +453,22 @@ pub fn analyze(args: &AnalyzeArgs, stop: &AtomicBool) -> Result<Analysis> {
         axes,
         force_lowpass,
     })
+}
+
+/// The lightest pose of the task's scripted path in scenario `text` (its controller and task
+/// validated as the controller does, the stability check aside), the time there and the
+/// smallest effective masses over the path; `None` when the file is no whole scenario.
+fn path_pose(file: &str, text: &str, model: &TwoLinkParams) -> Option<([f64; 2], f64, [f64; 2])> {
+    let mut doc: toml::Table = toml::from_str(text).ok()?;
+    doc.get_mut("controller")?
+        .as_table_mut()?
+        .insert("allow_unstable".into(), true.into());
+    let lenient = toml::to_string(&doc).ok()?;
+    let v = tdyn_controller::Validated::from_text(file, &lenient).ok()?;
+    let d = v.meta.duration_s;
+    let (pose, t) = stability::lightest_pose_m(model, &v.task, d, 1).ok()?;
+    let m = stability::path_contact_mass_kg(model, &v.task, d).ok()?;
+    Some((pose, t, m))
 }
 
 /// Effective mass of the arm at the contact along each task axis `[y, z]`,
@@ -449,7 +496,28 @@ pub(crate) fn paper_contact_mass_kg() -> Result<[f64; 2]> {
 /// The cycles of torque delay the configured timing produces, and why (see
 /// plant-sim/src/bridge.rs: a real-time plant applies the newest torque at its next tick, over
 /// the coming period of simulated time).
-pub fn timing_delay_cycles(clock: Clock, tick: Tick) -> (usize, &'static str) {
+pub fn timing_delay_cycles(
+    clock: Clock,
+    tick: Tick,
+    torque_timing: TorqueTiming,
+) -> (usize, &'static str) {
+    match (clock, torque_timing) {
+        (Clock::Realtime, TorqueTiming::Period) => {
+            return (
+                0,
+                "torque_timing = period: the real-time plant applies whatever came within the \
+                 period over all of it (the idealisation: the arm never feels the latency)",
+            );
+        }
+        (Clock::Realtime, TorqueTiming::NextTick) => {
+            return (
+                1,
+                "torque_timing = next_tick: the real-time plant applies the answer to state k \
+                 from its next tick, over period k + 1 (a SYNC-driven drive)",
+            );
+        }
+        _ => {}
+    }
     match (clock, tick) {
         (Clock::Lockstep, _) => (
             0,
@@ -458,9 +526,10 @@ pub fn timing_delay_cycles(clock: Clock, tick: Tick) -> (usize, &'static str) {
         ),
         (Clock::Realtime, Tick::State) => (
             0,
-            "tick = state: each state releases a cycle and the answer reaches the plant before \
-             its next tick, which holds it over the coming period (an answer later than that \
-             adds a cycle)",
+            "tick = state: each state releases a cycle and the answer reaches the plant within \
+             the period, where the plant applies it from its arrival (torque_timing = \
+             arrival): the reaction time, a fraction of a cycle that only a run measures, is \
+             not included (tdyn run prints the bound at the measured end to end)",
         ),
         (Clock::Realtime, Tick::Locked) => (
             0,
@@ -470,10 +539,10 @@ pub fn timing_delay_cycles(clock: Clock, tick: Tick) -> (usize, &'static str) {
         ),
         (Clock::Realtime, Tick::Timer) => (
             1,
-            "tick = timer against a free-running real-time plant: depending on the two clocks' \
-             phase a torque answers the newest state or the one before, so one cycle is \
-             assumed (a late cycle adds more: README's real-time run shows states up to 2.8 ms \
-             old)",
+            "tick = timer against a free-running real-time plant that applies each torque from \
+             its arrival (torque_timing = arrival): the answer comes anywhere within the period \
+             by the two clocks' phase, so one cycle is assumed (a late cycle adds more; tdyn \
+             run prints the bound at the measured end to end)",
         ),
     }
 }
@@ -489,7 +558,18 @@ fn timing(
         .or(plant.and_then(|p| p.clock))
         .unwrap_or_default();
     let tick = args.tick.unwrap_or(controller.tick);
-    let (timing_delay, why) = timing_delay_cycles(clock, tick);
+    let torque_timing = match plant.and_then(|p| p.torque_timing.as_deref()) {
+        None | Some("arrival") => TorqueTiming::Arrival,
+        Some("next_tick") => TorqueTiming::NextTick,
+        Some("period") => TorqueTiming::Period,
+        Some(other) => {
+            return Err(BadInput(format!(
+                "{plant_file} plant.torque_timing = {other:?}: give \"arrival\", \"next_tick\" or \"period\""
+            ))
+            .into());
+        }
+    };
+    let (timing_delay, why) = timing_delay_cycles(clock, tick, torque_timing);
     let mut source = vec![
         if args.plant_clock.is_some() {
             "--plant-clock".to_string()
@@ -532,7 +612,41 @@ fn timing(
         "sensor_delay_cycles",
         plant.and_then(|p| p.sensor_delay_cycles),
     )?;
+    // plant.torque_delay_s, resolved to the plant's substep as the plant applies it.
+    let delay_s = plant.and_then(|p| p.torque_delay_s).unwrap_or(0.0);
+    if !(delay_s.is_finite() && (0.0..=MAX_DELAY_CYCLES as f64 * controller.period_s).contains(&delay_s)) {
+        return Err(BadInput(format!(
+            "{plant_file} plant.torque_delay_s = {delay_s}: the plant's delay study option takes 0 to {} s",
+            MAX_DELAY_CYCLES as f64 * controller.period_s
+        ))
+        .into());
+    }
+    let substeps = plant
+        .and_then(|p| p.substeps.as_ref())
+        .and_then(toml::Value::as_integer)
+        .filter(|n| *n > 0);
+    let delay_s_cycles = match substeps {
+        Some(n) => {
+            let step_s = controller.period_s / n as f64;
+            tdyn_plant_sim::physics::config::substeps_of(delay_s, step_s) as f64 / n as f64
+        }
+        None => delay_s / controller.period_s,
+    };
+    if delay_s > 0.0 {
+        source.push(format!("{plant_file} plant.torque_delay_s"));
+    }
+    let (total_whole, fraction) = tdyn_analysis::sampled::split_cycles(
+        (timing_delay + plant_torque) as f64 + delay_s_cycles,
+    );
     let mut reason = format!("{timing_delay} from the timing ({why})");
+    if delay_s > 0.0 {
+        let _ = write!(
+            reason,
+            ", plus {} from the plant's torque_delay_s study option ({} s, resolved to the substep)",
+            num(delay_s_cycles),
+            num(delay_s)
+        );
+    }
     if plant_torque > 0 {
         let _ = write!(
             reason,
@@ -552,7 +666,10 @@ fn timing(
         timing_delay_cycles: timing_delay,
         plant_torque_delay_cycles: plant_torque,
         plant_sensor_delay_cycles: plant_sensor,
-        torque_delay_cycles: timing_delay + plant_torque,
+        torque_timing: torque_timing.name(),
+        plant_torque_delay_s_cycles: delay_s_cycles,
+        torque_delay_cycles: total_whole,
+        torque_delay_fraction: fraction,
         sensor_delay_cycles: plant_sensor,
         reason,
         source: source.join(", "),
@@ -906,6 +1023,18 @@ fn cycles(n: usize) -> String {
     }
 }
 
+/// The torque delay assumed, whole or not.
+fn torque_cycles(tm: &Timing) -> String {
+    if tm.torque_delay_fraction == 0.0 {
+        cycles(tm.torque_delay_cycles)
+    } else {
+        format!(
+            "{} cycles",
+            num(tm.torque_delay_cycles as f64 + tm.torque_delay_fraction)
+        )
+    }
+}
+
 fn human(a: &Analysis) -> String {
     let mut o = String::new();
     let e = a.env;
@@ -937,12 +1066,13 @@ fn human(a: &Analysis) -> String {
     }
     let _ = writeln!(
         o,
-        "  delay assumed: torque {}, sensor {}: {} (plant clock {}, tick {}; from {})",
-        cycles(tm.torque_delay_cycles),
+        "  delay assumed: torque {}, sensor {}: {} (plant clock {}, tick {}, torque timing {}; from {})",
+        torque_cycles(tm),
         cycles(tm.sensor_delay_cycles),
         tm.reason,
         tm.plant_clock,
         tm.tick,
+        tm.torque_timing,
         tm.source
     );
     let _ = writeln!(
@@ -1074,7 +1204,7 @@ fn verdict(a: &Analysis, method: &str, hz: f64) -> String {
     let tm = &a.timing;
     let delay = format!(
         "torque delay {}, sensor delay {}",
-        cycles(tm.torque_delay_cycles),
+        torque_cycles(tm),
         cycles(tm.sensor_delay_cycles)
     );
     let mut problems = Vec::new();
@@ -1136,6 +1266,11 @@ fn write_plots(a: &Analysis, dir: &Path) -> Result<Vec<PathBuf>> {
             .map_err(|e| anyhow!("{e}"))
             .with_context(|| format!("cannot draw {}", bode_path.display()))?;
         written.push(bode_path);
+        let loop_path = dir.join(format!("loop_{}.png", x.name));
+        loop_plot(&l, x, &loop_path)
+            .map_err(|e| anyhow!("{e}"))
+            .with_context(|| format!("cannot draw {}", loop_path.display()))?;
+        written.push(loop_path);
         let step_path = dir.join(format!("step_{}.png", x.name));
         step_plot(&l, x, &step_path)
             .map_err(|e| anyhow!("{e}"))
@@ -1266,6 +1401,179 @@ fn bode_plot(l: &ContactLoop, x: &AxisAnalysis, path: &Path) -> PlotResult {
     Ok(())
 }
 
+/// Gain and phase margins of an open loop sampled over ascending frequencies `(w, L(jw))`:
+/// `(phase margin [deg] at the gain crossover [rad/s], gain margin [dB] at the phase
+/// crossover [rad/s])`, each `None` when the curve has no such crossing.
+type Margins = (Option<(f64, f64)>, Option<(f64, f64)>);
+
+fn margins(pts: &[(f64, f64, f64)]) -> Margins {
+    // pts: (w, |L| dB, unwrapped phase deg)
+    let mut pm = None;
+    let mut gm = None;
+    for w in pts.windows(2) {
+        let (a, b) = (w[0], w[1]);
+        if pm.is_none() && a.1 >= 0.0 && b.1 < 0.0 {
+            let f = a.1 / (a.1 - b.1);
+            let phase = a.2 + f * (b.2 - a.2);
+            pm = Some((180.0 + phase, a.0 + f * (b.0 - a.0)));
+        }
+        // A crossing of -180 (mod 360) from above.
+        let k = ((a.2 + 180.0) / 360.0).floor();
+        let line = -180.0 + 360.0 * k;
+        if gm.is_none() && a.2 >= line && b.2 < line {
+            let f = (a.2 - line) / (a.2 - b.2);
+            gm = Some((-(a.1 + f * (b.1 - a.1)), a.0 + f * (b.0 - a.0)));
+        }
+    }
+    (pm, gm)
+}
+
+/// `loop_<axis>.png`: the contact loop's open loop `L = E N / (G D)` (Eq. 10 broken at the
+/// force), magnitude and phase, without delay and with the delay the verdict assumes as
+/// `e^{-s tau}` (`tau` = the torque delay plus half a period for the hold), with the gain
+/// and phase margins of each: the frequency-domain view of the sampled verdict (an
+/// approximation up to the Nyquist frequency; the verdict is the sampled model's poles).
+fn loop_plot(l: &ContactLoop, x: &AxisAnalysis, path: &Path) -> PlotResult {
+    register_font();
+    let lp = &x.sampled;
+    let tau = (lp.torque_delay() + 0.5) * lp.period_s;
+    let nyquist = std::f64::consts::PI / lp.period_s;
+    let (w_lo, w_hi) = (BODE_RANGE_RAD_S.0, nyquist);
+    let (g, d, e, n) = (l.g().clone(), l.h().den, l.e().clone(), l.h().num);
+    let curve = |delay_s: f64| -> Vec<(f64, f64, f64)> {
+        let mut out: Vec<(f64, f64, f64)> = Vec::with_capacity(1200);
+        let mut last_phase: Option<f64> = None;
+        for i in 0..1200 {
+            let w = w_lo * (w_hi / w_lo).powf(i as f64 / 1199.0);
+            let s = C64::new(0.0, w);
+            let lw = e.eval(s) * n.eval(s) / (g.eval(s) * d.eval(s))
+                * C64::new(0.0, -w * delay_s).exp();
+            let db = 20.0 * lw.norm().log10();
+            let mut ph = lw.arg().to_degrees();
+            if let Some(p) = last_phase {
+                while ph - p > 180.0 {
+                    ph -= 360.0;
+                }
+                while ph - p < -180.0 {
+                    ph += 360.0;
+                }
+            }
+            last_phase = Some(ph);
+            if db.is_finite() && ph.is_finite() {
+                out.push((w, db, ph));
+            }
+        }
+        out
+    };
+    let free = curve(0.0);
+    let delayed = curve(tau);
+    let (m_free, m_del) = (margins(&free), margins(&delayed));
+    let root = BitMapBackend::new(path, (1300, 1000)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let root = root.titled(
+        &format!(
+            "Axis {}: open contact loop L = E N / (G D), {}; delay {} cycles + T/2 hold = {} ms as e^(-s tau)",
+            x.name,
+            env_caption(l.environment()),
+            num(lp.torque_delay()),
+            num_sig(tau * 1e3, 4)
+        ),
+        ("sans-serif", 19),
+    )?;
+    let panels = root.split_evenly((2, 1));
+    let fmt_m = |m: Margins| {
+        format!(
+            "phase margin {}, gain margin {}",
+            m.0.map_or("- (no gain crossover)".into(), |(pm, w)| format!(
+                "{} deg at {} rad/s",
+                num_sig(pm, 3),
+                num_sig(w, 4)
+            )),
+            m.1.map_or("- (no phase crossover)".into(), |(gm, w)| format!(
+                "{} dB at {} rad/s",
+                num_sig(gm, 3),
+                num_sig(w, 4)
+            ))
+        )
+    };
+    let blue = RGBColor(30, 90, 200);
+    let orange = RGBColor(230, 120, 0);
+    let (lo, hi) = span(free.iter().chain(&delayed).map(|p| p.1), 0.05, 20.0);
+    let mut chart = ChartBuilder::on(&panels[0])
+        .caption("magnitude |L(jw)|", ("sans-serif", 20))
+        .margin(15)
+        .margin_right(30)
+        .x_label_area_size(45)
+        .y_label_area_size(80)
+        .build_cartesian_2d((w_lo..w_hi).log_scale(), lo..hi)?;
+    chart
+        .configure_mesh()
+        .x_desc("frequency w [rad/s] (to the Nyquist frequency pi/T)")
+        .y_desc("|L(jw)| [dB]")
+        .x_label_formatter(&|w| num(*w))
+        .y_label_formatter(&|v| tick(*v))
+        .label_style(("sans-serif", 16))
+        .axis_desc_style(("sans-serif", 18))
+        .draw()?;
+    crate::plots::line(
+        &mut chart,
+        free.iter().map(|p| (p.0, p.1)),
+        blue,
+        2,
+        &format!("no delay: {}", fmt_m(m_free)),
+    )?;
+    crate::plots::line(
+        &mut chart,
+        delayed.iter().map(|p| (p.0, p.1)),
+        orange,
+        2,
+        &format!("with the delay: {}", fmt_m(m_del)),
+    )?;
+    crate::plots::line(&mut chart, [(w_lo, 0.0), (w_hi, 0.0)], BLACK, 1, "0 dB")?;
+    crate::plots::legend(&mut chart, SeriesLabelPosition::LowerLeft, 15)?;
+    let (plo, phi) = span(
+        free.iter().chain(&delayed).map(|p| p.2).chain([-180.0]),
+        0.05,
+        90.0,
+    );
+    let mut chart = ChartBuilder::on(&panels[1])
+        .caption("phase of L(jw)", ("sans-serif", 20))
+        .margin(15)
+        .margin_right(30)
+        .x_label_area_size(45)
+        .y_label_area_size(80)
+        .build_cartesian_2d((w_lo..w_hi).log_scale(), plo..phi)?;
+    chart
+        .configure_mesh()
+        .x_desc("frequency w [rad/s]")
+        .y_desc("phase [deg]")
+        .x_label_formatter(&|w| num(*w))
+        .y_label_formatter(&|v| tick(*v))
+        .label_style(("sans-serif", 16))
+        .axis_desc_style(("sans-serif", 18))
+        .draw()?;
+    crate::plots::line(&mut chart, free.iter().map(|p| (p.0, p.2)), blue, 2, "no delay")?;
+    crate::plots::line(
+        &mut chart,
+        delayed.iter().map(|p| (p.0, p.2)),
+        orange,
+        2,
+        "with the delay",
+    )?;
+    crate::plots::line(&mut chart, [(w_lo, -180.0), (w_hi, -180.0)], BLACK, 1, "-180 deg")?;
+    for (m, c) in [(m_free, blue), (m_del, orange)] {
+        if let Some((pm, w)) = m.0 {
+            chart.draw_series(std::iter::once(PathElement::new(
+                vec![(w, -180.0), (w, -180.0 + pm)],
+                c.stroke_width(4),
+            )))?;
+        }
+    }
+    crate::plots::legend(&mut chart, SeriesLabelPosition::LowerLeft, 15)?;
+    root.present()?;
+    Ok(())
+}
+
 /// A time span that shows the response settle (8 time constants of the slowest root), or
 /// grow (when a root is unstable), within 1 ms .. 60 s.
 fn step_span_s(roots: &[[f64; 2]]) -> f64 {
@@ -1313,11 +1621,19 @@ fn step_plot(l: &ContactLoop, x: &AxisAnalysis, path: &Path) -> PlotResult {
     let probe = l.step_response(StepInput::ForceDesired, STEP_FORCE_N, t_long, 4000)?;
     let t_end = settled_span_s(&probe, t_long);
     let resp = l.step_response(StepInput::ForceDesired, STEP_FORCE_N, t_end, 1500)?;
+    // The loop that runs: sampled, with its delay (the verdict is this loop's).
+    let lp = &x.sampled;
+    let samples = ((t_end / lp.period_s).ceil() as usize).clamp(2, 200_000);
+    let sampled = if x.report.environment_along_axis {
+        l.sampled_step_response(lp, STEP_FORCE_N, samples).ok()
+    } else {
+        None
+    };
     let root = BitMapBackend::new(path, (1300, 900)).into_drawing_area();
     root.fill(&WHITE)?;
     let root = root.titled(
         &format!(
-            "Axis {}: step of f_d to {} N at t = 0, continuous loop ({})",
+            "Axis {}: step of f_d to {} N at t = 0 ({})",
             x.name,
             num(STEP_FORCE_N),
             env_caption(l.environment())
@@ -1325,19 +1641,32 @@ fn step_plot(l: &ContactLoop, x: &AxisAnalysis, path: &Path) -> PlotResult {
         ("sans-serif", 22),
     )?;
     let panels = root.split_evenly((2, 1));
+    // A growing sampled response is shown to 3 |f_d|, where it leaves the frame.
+    let cap = 3.0 * STEP_FORCE_N.abs();
     let (f_lo, f_hi) = span(
-        resp.f_n.iter().copied().chain([0.0, STEP_FORCE_N]),
+        resp.f_n
+            .iter()
+            .copied()
+            .chain(sampled.iter().flat_map(|s| s.f_n.iter().map(|f| f.clamp(-cap, cap))))
+            .chain([0.0, STEP_FORCE_N]),
         0.05,
         1e-6,
     );
+    let delay = lp.torque_delay();
     let mut chart = ChartBuilder::on(&panels[0])
         .caption(
-            if x.report.stable_discrete {
-                "sensed force f_s = E (x - x0)"
-            } else {
-                "sensed force f_s = E (x - x0); the SAMPLED loop is unstable (not shown)"
-            },
-            ("sans-serif", 20),
+            format!(
+                "sensed force: continuous loop, and the sampled loop as it runs (T = {} s, torque delay {} cycles, m_eff = {} kg){}",
+                num(lp.period_s),
+                num(delay),
+                num_sig(lp.m_eff_kg, 4),
+                if x.report.stable_discrete {
+                    ""
+                } else {
+                    ": UNSTABLE"
+                }
+            ),
+            ("sans-serif", 17),
         )
         .margin(15)
         .x_label_area_size(45)
@@ -1356,8 +1685,29 @@ fn step_plot(l: &ContactLoop, x: &AxisAnalysis, path: &Path) -> PlotResult {
         resp.t_s.iter().copied().zip(resp.f_n.iter().copied()),
         BLUE,
         3,
-        "sensed f_s",
+        "continuous loop (Eq. 10)",
     )?;
+    if let Some(s) = &sampled {
+        let orange = RGBColor(230, 120, 0);
+        // Held between samples: the force the law reads.
+        let held: Vec<(f64, f64)> = s
+            .t_s
+            .iter()
+            .zip(&s.f_n)
+            .flat_map(|(t, f)| {
+                let f = f.clamp(-2.0 * cap, 2.0 * cap);
+                [(*t, f), (*t + lp.period_s, f)]
+            })
+            .filter(|(t, _)| *t <= t_end)
+            .collect();
+        crate::plots::line(
+            &mut chart,
+            held,
+            orange,
+            2,
+            &format!("sampled loop, read at each sample ({} cycles of torque delay)", num(delay)),
+        )?;
+    }
     crate::plots::line(
         &mut chart,
         [(0.0, STEP_FORCE_N), (t_end, STEP_FORCE_N)],

@@ -348,6 +348,9 @@ pub struct Summary {
     pub speed_vs_realtime: f64,
     /// Rows in run.csv.
     pub rows: usize,
+    /// The contact loop at the delay the run implies (the measured end to end).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub delay_margin: Option<crate::sweep::predict::DelayMargin>,
 }
 
 fn us(ns: u64) -> f64 {
@@ -450,6 +453,9 @@ pub fn table(s: &Summary) -> String {
     if let Some(pl) = &s.plant {
         out.push_str(&fig_row("end to end", &pl.end_to_end));
         out.push('\n');
+        if let Some(m) = &s.delay_margin {
+            out.push_str(&m.lines());
+        }
         out.push_str(&format!(
             "  plant: {} cycles, {} missed torques (longest run {}), {} safe-torque cycles\n",
             pl.cycles, pl.missed_torques, pl.max_consecutive_missed, pl.safe_cycles

@@ -354,7 +354,11 @@ pub fn run(args: &RunArgs, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
     kind.write_csv(&record, &dir.join("run.csv"))?;
     let (physics, arm) = kind.figures(&record);
     let sim_s = record.rows.len() as f64 * record.period_s;
+    let delay_margin = plant_summary.as_ref().and_then(|p| {
+        crate::sweep::predict::delay_margin(&plan.ctrl, &plan.plant, plan.clock, p.end_to_end.p99_ns)
+    });
     let summary = Summary {
+        delay_margin,
         scenario: record.scenario.clone(),
         plant_clock: plan.clock.name().to_string(),
         tick: record.tick.clone(),
@@ -541,6 +545,7 @@ mod tests {
                 plant: None,
                 speed_vs_realtime: 1.0,
                 rows: 10,
+                delay_margin: None,
             },
             exit,
             files: vec!["run.csv", "summary.json"],

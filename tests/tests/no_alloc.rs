@@ -113,6 +113,7 @@ fn loops_allocate_only_iceoryx2s_chunk_states(label: &str, file: &str, text: &st
             let opts = RunnerOptions {
                 bus,
                 clock: Clock::Lockstep,
+                torque_timing: Default::default(),
                 period_ns: plant.period_ns,
                 hold_cycles: plant.raw.bridge.hold_cycles,
                 safe_damping: plant.safe_damping,

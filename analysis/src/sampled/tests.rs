@@ -203,6 +203,12 @@ struct TimeSim {
     torque_delay: usize,
     sensor_delay: usize,
     filter: ForceFilter,
+    /// Substeps of each period, from its start, over which the previous input is still held
+    /// (a torque that takes effect within the period); `None`: the input of the period
+    /// throughout.
+    switch_substep: Option<usize>,
+    /// RK4 substeps per period (`None`: 0.01 rad of the fastest mode, at least 20).
+    substeps: Option<usize>,
 }
 
 impl TimeSim {
@@ -221,7 +227,9 @@ impl TimeSim {
             _ => 0.0,
         };
         // RK4 step: 0.01 rad of the fastest mode.
-        let substeps = ((w.max(lp_w) * T / 0.01).ceil() as usize).max(20);
+        let substeps = self
+            .substeps
+            .unwrap_or(((w.max(lp_w) * T / 0.01).ceil() as usize).max(20));
         let h = T / substeps as f64;
         let mut hf =
             SosFilter::design(&self.axis.num, &self.axis.den, T, Discretization::Tustin).unwrap();
@@ -264,6 +272,7 @@ impl TimeSim {
         );
         // Start with steady readings of the initial state.
         let mut r_applied = 0.0;
+        let mut r_before: Option<f64> = None;
         let mut sensor: VecDeque<f64> = VecDeque::new();
         let mut torque: VecDeque<f64> = VecDeque::new();
         let mut amp = vec![0.0f64; samples];
@@ -296,7 +305,10 @@ impl TimeSim {
             } else {
                 *torque.front().unwrap()
             };
-            for _ in 0..substeps {
+            let switch = self.switch_substep.unwrap_or(0);
+            let before = r_before.unwrap_or(r_now);
+            for step in 0..substeps {
+                let r_now = if step < switch { before } else { r_now };
                 let k1 = deriv(&x, r_now);
                 let add = |x: &[f64; 4], k: &[f64; 4], s: f64| {
                     [
@@ -314,6 +326,7 @@ impl TimeSim {
                 }
             }
             r_applied = r_now;
+            r_before = Some(r_now);
             // Position and velocity in comparable units: z and zd / w.
             *a_k = x[0].abs().max(x[1].abs() / w) + (x[2].abs() / ke.max(1.0));
             let _ = k;
@@ -432,6 +445,8 @@ fn time_simulation_agrees_either_side_of_the_bound() {
                 torque_delay: dt,
                 sensor_delay: ds,
                 filter,
+                switch_substep: None,
+                substeps: None,
             }
             .growth(samples);
             // The ratio of the late to the early window spans 8/10 of the samples.
@@ -493,6 +508,8 @@ fn delay_free_loop_is_unstable_only_in_thin_resonance_bands() {
             torque_delay: 0,
             sensor_delay: 0,
             filter: ForceFilter::None,
+            switch_substep: None,
+            substeps: None,
         }
         .growth(3000);
         eprintln!("no delay, K_E = {ke:.4e}: simulated growth {growth:.3e}");
@@ -596,4 +613,113 @@ fn stiffness_search_stops_on_the_flag_and_reports_its_limit() {
     let from_above = bound(&paper_loop(1e8), &one);
     assert!(from_above < 1e8);
     assert!((from_above / k - 1.0).abs() < 1e-5, "{from_above} vs {k}");
+}
+
+/// A torque that takes effect within the period (the plant's `arrival` timing, or the
+/// lockstep `torque_delay_s`): the exact sampled model with the switch inside the period
+/// against the independent time simulation holding the previous input over the first
+/// substeps, either side of the bound, at 0.3, 0.5 and 1.5 cycles.
+#[test]
+fn fractional_torque_delay_agrees_with_time_simulation_either_side_of_the_bound() {
+    let m = paper_m_eff();
+    let substeps = 400;
+    let samples = 1500;
+    for (whole, switch) in [(0usize, 120usize), (0, 200), (1, 200)] {
+        let delay = whole as f64 + switch as f64 / substeps as f64;
+        let lp = lockstep().with_torque_delay(delay);
+        assert_eq!(lp.torque_delay_cycles, whole);
+        assert!((lp.torque_delay() - delay).abs() < 1e-12);
+        let k = bound(&paper_loop(1e6), &lp);
+        for (factor, want_stable) in [(0.8, true), (1.25, false)] {
+            let ke = k * factor;
+            let v = paper_loop(ke).sampled_verdict(&lp).unwrap();
+            assert_eq!(v.stable, want_stable, "delay {delay} at {factor} x {k:.4e}");
+            let growth = TimeSim {
+                m,
+                env: Environment::spring(ke),
+                axis: paper_axis(),
+                torque_delay: whole,
+                sensor_delay: 0,
+                filter: ForceFilter::None,
+                switch_substep: Some(switch),
+                substeps: Some(substeps),
+            }
+            .growth(samples);
+            eprintln!(
+                "torque delay {delay} cycles: K_E = {ke:.4e} ({factor} x bound {k:.4e}): |z| = {:.5}, simulated growth {growth:.3e}",
+                v.spectral_radius
+            );
+            if want_stable {
+                assert!(growth < 0.5, "delay {delay}: growth {growth} below the bound");
+            } else {
+                assert!(growth > 2.0, "delay {delay}: growth {growth} above the bound");
+                let per_sample = growth.ln() / (0.8 * samples as f64);
+                assert!(
+                    (per_sample - v.spectral_radius.ln()).abs() < 5e-3,
+                    "delay {delay}: simulated {per_sample} per sample vs ln|z| {}",
+                    v.spectral_radius.ln()
+                );
+            }
+        }
+    }
+}
+
+/// The fractional model joins the whole-cycle ones: a fraction near 0 is the loop without
+/// it, a fraction near 1 the loop with one more whole cycle; the bound falls as the delay
+/// grows from 0 to 2 cycles; a fraction out of [0, 1) is refused by name.
+#[test]
+fn fractional_torque_delay_joins_whole_cycles_and_lowers_the_bound() {
+    let l = paper_loop(1.5e7);
+    for d in 0..3usize {
+        let whole = radius(&l, &lockstep().with_delays(d, 0));
+        let just_after = radius(&l, &lockstep().with_torque_delay(d as f64 + 1e-7));
+        let next = radius(&l, &lockstep().with_delays(d + 1, 0));
+        let just_before = radius(&l, &lockstep().with_torque_delay(d as f64 + 1.0 - 1e-7));
+        assert!((whole - just_after).abs() < 1e-5, "{d}: {whole} vs {just_after}");
+        assert!((next - just_before).abs() < 1e-5, "{d}: {next} vs {just_before}");
+    }
+    let mut last = f64::INFINITY;
+    for delay in [0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0] {
+        let k = bound(&paper_loop(1e6), &lockstep().with_torque_delay(delay));
+        eprintln!("paper H, torque delay {delay} cycles: bound {k:.4e} N/m");
+        assert!(k < last, "bound {k:.4e} at {delay} not below {last:.4e}");
+        last = k;
+    }
+    assert_eq!(split_cycles(2.0 - 1e-12), (2, 0.0));
+    let bad = SampledLoop {
+        torque_delay_fraction: 1.0,
+        ..lockstep()
+    };
+    let err = paper_loop(1e6).sampled_verdict(&bad).unwrap_err().to_string();
+    assert!(err.contains("torque_delay_fraction"), "{err}");
+    let err = paper_loop(1e6)
+        .sampled_verdict(&lockstep().with_torque_delay(-0.5))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("torque_delay_fraction"), "{err}");
+}
+
+/// The sampled step of the desired force: the paper loop settles at f_d (H's integrator)
+/// with the delay's lag visible at the start (the force does not move until the torque
+/// acts); beyond the bound it grows.
+#[test]
+fn sampled_step_response_settles_at_the_desired_force_or_grows_beyond_the_bound() {
+    let l = paper_loop(1e6);
+    for delay in [0.0, 0.5, 1.0, 2.0] {
+        let lp = lockstep().with_torque_delay(delay);
+        let s = l.sampled_step_response(&lp, -100.0, 1500).unwrap();
+        assert_eq!(s.f_n.len(), 1500);
+        assert_eq!(s.f_n[0], 0.0, "nothing before the step acts");
+        let last = *s.f_n.last().unwrap();
+        assert!((last + 100.0).abs() < 0.5, "delay {delay}: ends at {last}");
+        // Whole cycles of delay: the force cannot move before the torque acts.
+        for k in 0..=(delay.floor() as usize) {
+            assert!(s.f_n[k].abs() < 1e-9, "delay {delay}: f[{k}] = {}", s.f_n[k]);
+        }
+    }
+    let lp = lockstep().with_torque_delay(1.0);
+    let k = bound(&l, &lp);
+    let s = paper_loop(1.25 * k).sampled_step_response(&lp, -100.0, 1500).unwrap();
+    let late = s.f_n[1400..].iter().fold(0.0f64, |a, v| a.max(v.abs()));
+    assert!(late > 1e3, "beyond the bound the step grows: {late}");
 }

@@ -21,6 +21,9 @@ pub struct LoopTiming {
     /// lockstep and with `tick = "state"`, 1 with `tick = "timer"` against a free-running
     /// plant (the two clocks' phase), plus the plant's `torque_delay_cycles` study option.
     pub torque_delay_cycles: usize,
+    /// A further fraction of a cycle, `[0, 1)` (the plant's `torque_delay_s` study option as
+    /// the plant resolves it to the substep).
+    pub torque_delay_fraction: f64,
     /// The plant's `sensor_delay_cycles` study option.
     pub sensor_delay_cycles: usize,
     /// The controller's low-pass on the sensed force (`[controller.force_sensor]`): part of
@@ -35,7 +38,7 @@ impl LoopTiming {
             "sampled at {} s ({:?}) with {} cycle(s) of torque delay and {} of sensor delay{}",
             self.period_s,
             self.method,
-            self.torque_delay_cycles,
+            self.torque_delay_cycles as f64 + self.torque_delay_fraction,
             self.sensor_delay_cycles,
             if self.force_filter == ForceFilter::None {
                 ""
@@ -51,7 +54,77 @@ impl LoopTiming {
 /// own timer against a free-running plant may answer the state before, by the clocks' phase
 /// (1). A late cycle adds more; this is the nominal delay.
 pub fn timing_delay_cycles(plant_lockstep: bool, state_tick: bool) -> usize {
-    usize::from(!(plant_lockstep || state_tick))
+    timing_delay_for(plant_lockstep, state_tick, None)
+}
+
+/// The cycles of torque delay a timing produces, with the plant's `torque_timing` (`None`:
+/// its default, `arrival`). Lockstep: 0 (the answer to state k acts over period k). Real
+/// time: `period` 0 (the idealisation: whatever came within the period acts over all of
+/// it); `next_tick` 1 (applied at the plant's next tick); `arrival` the part of the period
+/// the answer takes to come, bounded by 1 for a timer tick (its phase to the plant's clock
+/// is arbitrary) and nominally 0 for `tick = "state"` (the reaction time, a fraction of the
+/// period, is only known from a run: `tdyn run` prints the bound at the measured latency).
+pub fn timing_delay_for(
+    plant_lockstep: bool,
+    state_tick: bool,
+    torque_timing: Option<&str>,
+) -> usize {
+    if plant_lockstep {
+        return 0;
+    }
+    match torque_timing.unwrap_or("arrival") {
+        "period" => 0,
+        "next_tick" => 1,
+        _ => usize::from(!state_tick),
+    }
+}
+
+/// The pose of the task's scripted path (sampled every 10 ms) where the effective mass along
+/// task axis `axis` (0 y, 1 z) is smallest, with that time: `(tip_m, t_s)`.
+pub fn lightest_pose_m(
+    model: &TwoLinkParams,
+    task: &crate::core::task::Task,
+    duration_s: f64,
+    axis: usize,
+) -> Result<([f64; 2], f64), String> {
+    let mut best = (f64::INFINITY, [0.0; 2], 0.0);
+    let samples = (duration_s / 0.01).ceil().clamp(0.0, 1e6) as usize;
+    for i in 0..=samples {
+        let t = (i as f64 * 0.01).min(duration_s.max(0.0));
+        let x = task.at(t).x_m;
+        let m = contact_mass_kg(model, [x[0], x[1]])?[axis.min(1)];
+        if m < best.0 {
+            best = (m, [x[0], x[1]], t);
+        }
+    }
+    Ok((best.1, best.2))
+}
+
+/// The effective mass along each task axis (y, z) of the planar arm over the poses the task
+/// visits: the smallest `1 / (J M^-1 J^T)_ii` along the scripted path, sampled every 10 ms
+/// from 0 to `duration_s` [kg]. The contact loop is stiffest where the arm is lightest, so
+/// that pose bounds the environment, not the start pose.
+pub fn path_contact_mass_kg(
+    model: &TwoLinkParams,
+    task: &crate::core::task::Task,
+    duration_s: f64,
+) -> Result<[f64; 2], String> {
+    let mut worst = [f64::INFINITY; 2];
+    let samples = (duration_s / 0.01).ceil().clamp(0.0, 1e6) as usize;
+    for i in 0..=samples {
+        let t = (i as f64 * 0.01).min(duration_s.max(0.0));
+        let x = task.at(t).x_m;
+        let m = contact_mass_kg(model, [x[0], x[1]]).map_err(|e| {
+            format!(
+                "at the task's pose ({:.4}, {:.4}) m, t = {t:.2} s: {e}",
+                x[0], x[1]
+            )
+        })?;
+        for (w, v) in worst.iter_mut().zip(m) {
+            *w = w.min(v);
+        }
+    }
+    Ok(worst)
 }
 
 /// The effective mass the tip presents along each task axis (y, z) of the planar arm at the
@@ -102,7 +175,8 @@ pub fn check_contact_stability(
     let roots = lp.continuous_roots().map_err(|err| err.to_string())?;
     let stable_c = lp.is_stable_continuous().map_err(|err| err.to_string())?;
     let sampled = SampledLoop::new(timing.period_s, timing.method, m_eff_kg)
-        .with_delays(timing.torque_delay_cycles, timing.sensor_delay_cycles);
+        .with_delays(timing.torque_delay_cycles, timing.sensor_delay_cycles)
+        .with_torque_delay(timing.torque_delay_cycles as f64 + timing.torque_delay_fraction);
     let sampled = SampledLoop {
         force_filter: timing.force_filter,
         ..sampled
@@ -110,8 +184,21 @@ pub fn check_contact_stability(
     let verdict = lp
         .sampled_verdict(&sampled)
         .map_err(|err| err.to_string())?;
+    // Stable here, yet beyond the first bound (a window above an unstable band): refused.
     if stable_c && verdict.stable {
-        return Ok(());
+        let first = lp
+            .first_stable_ke_sampled(&sampled, None)
+            .map_err(|err| err.to_string())?;
+        let k = match first.bound {
+            tdyn_analysis::StiffnessBound::Max(k) if env.stiffness_n_per_m > k => k,
+            tdyn_analysis::StiffnessBound::NeverStable => 0.0,
+            _ => return Ok(()),
+        };
+        return Err(format!(
+            "the contact loop of axis {name} is stable at the expected environment (K_E = {} N/m) only in a window above an unstable band: the loop that runs ({}, effective mass {m_eff_kg:.3} kg) is stable from soft contact up to K_E = {k:.4e} N/m, and an impact sweeps the loop through the band. Redesign H (tdyn design, then check with tdyn analyze), or set controller.allow_unstable = true for a study (never on real drives)",
+            env.stiffness_n_per_m,
+            timing.describe(),
+        ));
     }
     let fmt_roots = |roots: &[tdyn_analysis::C64]| {
         roots
@@ -129,7 +216,7 @@ pub fn check_contact_stability(
         format!(", poles outside: [{}]", fmt_roots(&out))
     };
     Err(format!(
-        "the contact loop of axis {name} is unstable against the expected environment (K_E = {} N/m, C_E = {} N s/m, M_E = {} kg): continuous roots of G D + E N: [{}]{}; the loop that runs ({}, effective mass {m_eff_kg:.3} kg at the task's start): largest |z| = {:.4}{}{outside}. Redesign H or the force low-pass (tdyn design, then check with tdyn analyze), or set controller.allow_unstable = true for a study (never on real drives)",
+        "the contact loop of axis {name} is unstable against the expected environment (K_E = {} N/m, C_E = {} N s/m, M_E = {} kg): continuous roots of G D + E N: [{}]{}; the loop that runs ({}, effective mass {m_eff_kg:.3} kg): largest |z| = {:.4}{}{outside}. Redesign H or the force low-pass (tdyn design, then check with tdyn analyze), or set controller.allow_unstable = true for a study (never on real drives)",
         env.stiffness_n_per_m,
         env.damping_ns_per_m,
         env.mass_kg,

@@ -15,7 +15,10 @@ use tdyn_scenario::{ConfigError, KeyError, parse_toml};
 use super::schema::{
     AxisConfig, ControllerConfig, ControllerFile, FrameName, ModelConfig, ScenarioMeta, Tick,
 };
-use super::stability::{LoopTiming, check_contact_stability, contact_mass_kg, timing_delay_cycles};
+use super::stability::{
+    LoopTiming, check_contact_stability, path_contact_mass_kg, timing_delay_cycles,
+    timing_delay_for,
+};
 use crate::core::CoreConfig;
 use crate::core::cartesian::{
     AxisLawConfig, CartesianAxis, CartesianLaw, CartesianLawConfig, CartesianSettings,
@@ -294,9 +297,8 @@ impl Validated {
             // The planar arm's contact pose is the task's start; a URDF arm's is checked at
             // the pose the plant reports (`Validated::check_stability_at`).
             let timing = loop_timing(file, c, parsed.plant.as_ref())?;
-            let start = task.at(0.0);
-            let m_eff = contact_mass_kg(params, [start.x_m[0], start.x_m[1]])
-                .map_err(|m| ConfigError::new(file, "task.start_x_m", m))?;
+            let m_eff = path_contact_mass_kg(params, &task, meta.duration_s)
+                .map_err(|m| ConfigError::new(file, "task", m))?;
             for (i, name) in PLANAR2_AXES.iter().enumerate() {
                 check_contact_stability(name, &c.axes[*name], &timing, m_eff[i], env)
                     .map_err(|m| ConfigError::new(file, format!("controller.axes.{name}"), m))?;
@@ -398,6 +400,7 @@ impl Validated {
             period_s: self.core.period_s,
             method: self.raw.discretization,
             torque_delay_cycles: timing_delay_cycles(plant_lockstep, tick == Tick::State),
+            torque_delay_fraction: 0.0,
             sensor_delay_cycles: 0,
             force_filter: force_filter(&self.raw).map_err(|e| {
                 ConfigError::new(
@@ -548,13 +551,38 @@ fn loop_timing(
             .and_then(toml::Value::as_integer)
             .map_or(0, |v| v.clamp(0, 64) as usize)
     };
+    // plant.torque_delay_s as the plant resolves it: rounded up to its substep (with
+    // `substeps = "auto"` the count is the plant's to choose; the delay is taken as given).
+    let delay_s = get("torque_delay_s")
+        .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))
+        .filter(|d| d.is_finite() && *d > 0.0)
+        .unwrap_or(0.0);
+    let study = match get("substeps").and_then(toml::Value::as_integer) {
+        Some(n) if n > 0 => {
+            let x = delay_s / c.period_s * n as f64;
+            let steps = if (x - x.round()).abs() < 1e-6 {
+                x.round()
+            } else {
+                x.ceil()
+            };
+            steps / n as f64
+        }
+        _ => delay_s / c.period_s,
+    }
+    .min(64.0);
+    let (study_whole, study_fraction) = tdyn_analysis::sampled::split_cycles(study);
     Ok(LoopTiming {
         period_s: c.period_s,
         method: c.discretization,
         // `tick = "locked"` is checked as the free timer it is before the lock and after a
         // loss: one cycle of delay (locked, a state is answered in its own period).
-        torque_delay_cycles: timing_delay_cycles(lockstep, c.tick == Tick::State)
-            + cycles("torque_delay_cycles"),
+        torque_delay_cycles: timing_delay_for(
+            lockstep,
+            c.tick == Tick::State,
+            get("torque_timing").and_then(toml::Value::as_str),
+        ) + cycles("torque_delay_cycles")
+            + study_whole,
+        torque_delay_fraction: study_fraction,
         sensor_delay_cycles: cycles("sensor_delay_cycles"),
         force_filter: force_filter(c).map_err(|e| {
             ConfigError::new(

@@ -114,6 +114,7 @@ fn main() -> ExitCode {
     let opts = RunnerOptions {
         bus,
         clock,
+        torque_timing: cfg.raw.torque_timing,
         // plant.clock_ppm (a study option) shortens the real-time clock's period.
         period_ns: match clock {
             Clock::Realtime => cfg.clock_period_ns,

@@ -35,6 +35,14 @@ pub trait Backend {
     /// Applies `tau_nm` (first `dof` entries) for one period: a simulator integrates it, a
     /// real robot writes the set-point and returns.
     fn apply(&mut self, tau_nm: &[f64; MAX_DOF]);
+    /// Applies `tau_nm` for one period in which it arrived `arrival` (a fraction of the
+    /// period, `0..=1`) after the period's start: a simulator holds the previous torque until
+    /// then (`[plant] torque_timing = "arrival"`). A real drive writes the set-point when it
+    /// comes, so the default is [`Backend::apply`].
+    fn apply_arriving(&mut self, tau_nm: &[f64; MAX_DOF], arrival: f64) {
+        let _ = arrival;
+        self.apply(tau_nm);
+    }
     /// One period on the brakes, no torque: no controller has commanded the arm yet, and a
     /// real drive holds its pose until one does (a simulator keeps the arm where it is).
     fn hold(&mut self);
@@ -52,6 +60,9 @@ impl<B: Backend + ?Sized> Backend for Box<B> {
     }
     fn apply(&mut self, tau_nm: &[f64; MAX_DOF]) {
         (**self).apply(tau_nm)
+    }
+    fn apply_arriving(&mut self, tau_nm: &[f64; MAX_DOF], arrival: f64) {
+        (**self).apply_arriving(tau_nm, arrival)
     }
     fn hold(&mut self) {
         (**self).hold()

@@ -2,8 +2,10 @@
 //!
 //! - `realtime`: the plant's own absolute-deadline clock. After publishing state k it watches
 //!   for the torque answering k until just before its next tick (the arrival time is the
-//!   end-to-end latency), then sleeps to the tick and applies the newest torque (zero-order
-//!   hold), whichever state it answers.
+//!   end-to-end latency), then sleeps to the tick; the runner then integrates period k with
+//!   the newest torque as `[plant] torque_timing` says: from its arrival within the period
+//!   (`arrival`, the time this wait reports), from the next tick (`next_tick`), or over the
+//!   whole period (`period`, the idealisation).
 //! - `lockstep`: after publishing state k it waits for the torque answering k (or the
 //!   controller's final command); nothing moves meanwhile. It re-publishes the waiting state
 //!   and force now and then, so a controller that starts late still finds them.
@@ -30,6 +32,9 @@ pub struct Waited {
     pub newest: Option<JointTorque>,
     /// Publish of state k to the arrival of the torque answering it [ns], if it came.
     pub end_to_end_ns: Option<u64>,
+    /// Publish of state k to the moment the newest accepted command was taken [ns] (real
+    /// time; 0 in lockstep, where the answer acts over the whole period).
+    pub newest_after_ns: u64,
     /// The tick that started the new period (real time only).
     pub release: Option<Release>,
     /// Stopped while waiting (lockstep: the plant must not advance on a torque nobody sent).
@@ -70,13 +75,16 @@ impl PlantClock {
                 let deadline_ns = clock.next_ns();
                 let mut answer_ns = None;
                 let mut newest = None;
+                let mut newest_ns = publish_ns;
                 loop {
                     ports.take_each_torque(|t| {
                         if keeper.screen(t) {
+                            let now = monotonic_ns();
                             if t.answers_seq == k && answer_ns.is_none() {
-                                answer_ns = Some(monotonic_ns());
+                                answer_ns = Some(now);
                             }
                             newest = Some(*t);
+                            newest_ns = now;
                         }
                     });
                     let now = monotonic_ns();
@@ -102,11 +110,13 @@ impl PlantClock {
                 ports.take_each_torque(|t| {
                     if keeper.screen(t) {
                         newest = Some(*t);
+                        newest_ns = monotonic_ns();
                     }
                 });
                 Waited {
                     newest,
                     end_to_end_ns: answer_ns.map(|a| a - publish_ns),
+                    newest_after_ns: newest_ns.saturating_sub(publish_ns),
                     stopped: release.is_none(),
                     release,
                 }
@@ -127,6 +137,7 @@ impl PlantClock {
                         return Waited {
                             newest: answer,
                             end_to_end_ns: Some(monotonic_ns() - publish_ns),
+                            newest_after_ns: 0,
                             release: None,
                             stopped: false,
                         };
@@ -135,6 +146,7 @@ impl PlantClock {
                         return Waited {
                             newest: None,
                             end_to_end_ns: None,
+                            newest_after_ns: 0,
                             release: None,
                             stopped: true,
                         };

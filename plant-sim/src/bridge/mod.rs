@@ -27,12 +27,12 @@ use tdyn_rt::{LatencyHistogram, Periodic, RtReport, RtSettings, monotonic_ns};
 use tracing::{info, warn};
 
 pub use backend::{Backend, Reading};
-use clock::PlantClock;
+use clock::{PlantClock, Waited};
 use events::EventLogger;
 use keeper::{Apply, KeeperConfig, TorqueKeeper};
 use ports::PlantPorts;
 
-use crate::config::Clock;
+use crate::config::{Clock, TorqueTiming};
 
 /// How the runner behaves.
 #[derive(Debug, Clone)]
@@ -41,6 +41,9 @@ pub struct RunnerOptions {
     pub bus: BusConfig,
     /// Who owns the clock.
     pub clock: Clock,
+    /// When a torque takes effect (real-time clock only; lockstep applies the answer over
+    /// its period).
+    pub torque_timing: TorqueTiming,
     /// Period [ns].
     pub period_ns: u64,
     /// Missed cycles with the last torque held before the safe torque.
@@ -154,6 +157,10 @@ pub struct BridgeLoop<'a> {
     status_seq: u64,
     deadline_misses: u64,
     bus_errors_logged: bool,
+    /// `next_tick`: the decision of the last cycle, applied over this one's period.
+    pending: Apply,
+    /// `next_tick`: the torque applied over the last period (the keeper's is one ahead).
+    applied_nm: [f64; MAX_DOF],
     start_ns: u64,
     _bus: Bus,
     _claim: Claim,
@@ -174,9 +181,13 @@ impl<'a> BridgeLoop<'a> {
         let ports = PlantPorts::open(&bus)?;
         let dof = backend.dof();
         info!(
-            "serving {dof} joints on prefix {} ({} clock, period {} us); on the brakes until a controller commands the arm",
+            "serving {dof} joints on prefix {} ({} clock{}, period {} us); on the brakes until a controller commands the arm",
             opts.bus.prefix,
             opts.clock.name(),
+            match opts.clock {
+                Clock::Realtime => format!(", torque applied at {}", opts.torque_timing.name()),
+                Clock::Lockstep => String::new(),
+            },
             opts.period_ns / 1000
         );
         // The logger first: started after the real-time setup it would inherit SCHED_FIFO.
@@ -225,6 +236,8 @@ impl<'a> BridgeLoop<'a> {
             status_seq: 0,
             deadline_misses: 0,
             bus_errors_logged: false,
+            pending: Apply::Brake,
+            applied_nm: [0.0; MAX_DOF],
             start_ns: monotonic_ns(),
             _bus: bus,
             _claim: claim,
@@ -283,12 +296,7 @@ impl<'a> BridgeLoop<'a> {
             .keeper
             .decide(waited.newest.as_ref(), &reading.qd_rad_s);
         events::push_keeper(self.logger.ring(), &ev, k);
-        for _ in 0..periods {
-            match apply {
-                Apply::Brake => backend.hold(),
-                Apply::Torque(tau) => backend.apply(&tau),
-            }
-        }
+        self.apply(backend, apply, &waited, periods);
         if self.ports.bus_errors() > 0 && !self.bus_errors_logged {
             events::push_bus_error(self.logger.ring(), k);
             self.bus_errors_logged = true;
@@ -301,6 +309,35 @@ impl<'a> BridgeLoop<'a> {
             self.status_seq += 1;
         }
         true
+    }
+
+    /// Integrates the `periods` served with the keeper's decision, as the torque timing says.
+    fn apply<B: Backend>(&mut self, backend: &mut B, apply: Apply, waited: &Waited, periods: u64) {
+        let timing = match self.opts.clock {
+            Clock::Lockstep => TorqueTiming::Period,
+            Clock::Realtime => self.opts.torque_timing,
+        };
+        let apply = match timing {
+            TorqueTiming::NextTick => {
+                let now = core::mem::replace(&mut self.pending, apply);
+                self.applied_nm = match now {
+                    Apply::Brake => [0.0; MAX_DOF],
+                    Apply::Torque(tau) => tau,
+                };
+                now
+            }
+            _ => apply,
+        };
+        for i in 0..periods {
+            match apply {
+                Apply::Brake => backend.hold(),
+                Apply::Torque(tau) if i == 0 && timing == TorqueTiming::Arrival => {
+                    let arrival = waited.newest_after_ns as f64 / self.opts.period_ns as f64;
+                    backend.apply_arriving(&tau, arrival.min(1.0));
+                }
+                Apply::Torque(tau) => backend.apply(&tau),
+            }
+        }
     }
 
     fn samples(&self, k: u64, stamp_ns: u64, r: &Reading) -> (ForceSensor, JointState) {
@@ -320,7 +357,13 @@ impl<'a> BridgeLoop<'a> {
             dof: self.dof as u32,
             q_rad: r.q_rad,
             qd_rad_s: r.qd_rad_s,
-            tau_applied_nm: *self.keeper.applied(),
+            tau_applied_nm: if self.opts.clock == Clock::Realtime
+                && self.opts.torque_timing == TorqueTiming::NextTick
+            {
+                self.applied_nm
+            } else {
+                *self.keeper.applied()
+            },
             status: self.base_flags | r.flags | self.keeper.flags(),
             plant_id: self.id,
             controller_id: self.keeper.bound_controller(),

@@ -266,6 +266,8 @@ pub struct ArmSim<A: Arm> {
     tau: Joints,
     steps: u64,
     diverged: bool,
+    /// The last period was on the brakes (or none ran yet): no torque to hold before a new one.
+    from_brakes: bool,
 }
 
 /// Deterministic configurations spread over the joint ranges (`[-pi, pi]` where a joint has
@@ -390,6 +392,7 @@ impl<A: Arm> ArmSim<A> {
             tau: Joints::zeros(),
             steps: 0,
             diverged: false,
+            from_brakes: true,
         })
     }
 
@@ -400,12 +403,28 @@ impl<A: Arm> ArmSim<A> {
     /// keep their last finite values and [`ArmSim::diverged`] is set (sticky until
     /// [`ArmSim::reset_to`]); time still advances.
     pub fn step(&mut self, tau_nm: &Joints) {
-        let mut tau = Joints::zeros();
-        tau.rows_mut(0, self.dof)
+        self.step_arriving(tau_nm, 0);
+    }
+
+    /// Advances one period in which `tau_nm` arrives `arrival_substeps` substeps after its
+    /// start: the torque held over the last period acts before it (clamped to the period;
+    /// after a period on the brakes `tau_nm` acts throughout). 0 is [`ArmSim::step`].
+    pub fn step_arriving(&mut self, tau_nm: &Joints, arrival_substeps: u32) {
+        let mut tau_new = Joints::zeros();
+        tau_new
+            .rows_mut(0, self.dof)
             .copy_from(&tau_nm.rows(0, self.dof));
+        let switch = if self.from_brakes {
+            0
+        } else {
+            arrival_substeps.min(self.substeps)
+        };
+        self.from_brakes = false;
+        let before = self.tau;
         let h = self.step_s;
         let (mut q, mut qd) = (self.q, self.qd);
-        for _ in 0..self.substeps {
+        for i in 0..self.substeps {
+            let tau = if i < switch { before } else { tau_new };
             let a1 = self.dynamics(&q, &qd, &tau).qdd;
             let (q2, qd2) = (q + qd * (0.5 * h), qd + a1 * (0.5 * h));
             let a2 = self.dynamics(&q2, &qd2, &tau).qdd;
@@ -420,7 +439,7 @@ impl<A: Arm> ArmSim<A> {
         if q.iter().chain(qd.iter()).all(|v| v.is_finite()) {
             self.q = q;
             self.qd = qd;
-            self.tau = tau;
+            self.tau = tau_new;
         } else {
             self.diverged = true;
         }
@@ -430,6 +449,7 @@ impl<A: Arm> ArmSim<A> {
     /// applied (a real drive holds its pose until a controller commands it).
     pub fn hold(&mut self) {
         self.steps += 1;
+        self.from_brakes = true;
         self.qd = Joints::zeros();
         self.tau = Joints::zeros();
     }
@@ -482,6 +502,11 @@ impl<A: Arm> ArmSim<A> {
     /// Number of [`ArmSim::step`] calls so far.
     pub fn steps(&self) -> u64 {
         self.steps
+    }
+
+    /// RK4 substeps per period.
+    pub fn substeps(&self) -> u32 {
+        self.substeps
     }
 
     /// Publish period \[s\].

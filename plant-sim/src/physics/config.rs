@@ -66,6 +66,14 @@ pub struct SimConfig {
     /// delay in a deterministic lockstep run; never on a real robot.
     #[serde(default)]
     pub torque_delay_cycles: u32,
+    /// Study option: a further torque delay in seconds, any fraction of a cycle (default 0):
+    /// over each period the plant holds the previous torque for this long and the new one
+    /// after, resolved to the RK4 substep (rounded up: a torque acts from the first substep
+    /// that starts at or after it). Whole cycles in it add to `torque_delay_cycles`. A lockstep
+    /// run with the end-to-end latency a real-time run measured reproduces that run
+    /// deterministically (docs/timing.md).
+    #[serde(default)]
+    pub torque_delay_s: f64,
     /// Study option: each force reading published is the one measured this many readings
     /// earlier (default 0, at most [`super::delay::MAX_DELAY_CYCLES`]); until then, the first.
     #[serde(default)]
@@ -85,7 +93,55 @@ impl SimConfig {
             sensor: SensorConfig::default(),
             load_n: [0.0; 2],
             torque_delay_cycles: 0,
+            torque_delay_s: 0.0,
             sensor_delay_cycles: 0,
+        }
+    }
+
+    /// The study torque delay as the plant applies it: whole cycles (`torque_delay_cycles`
+    /// plus the whole cycles of `torque_delay_s`) and the substeps of each period over which
+    /// the previous torque is still held (`0..substeps`).
+    pub fn torque_delay_resolved(&self) -> (u32, u32) {
+        let n = self.substeps.max(1);
+        let steps = substeps_of(self.torque_delay_s, self.step_s());
+        (
+            self.torque_delay_cycles + (steps / u64::from(n)) as u32,
+            (steps % u64::from(n)) as u32,
+        )
+    }
+
+    /// The study torque delay the plant applies, in cycles (whole and fraction, as resolved
+    /// to the substep).
+    pub fn torque_delay_cycles_resolved(&self) -> f64 {
+        let (whole, switch) = self.torque_delay_resolved();
+        f64::from(whole) + f64::from(switch) / f64::from(self.substeps.max(1))
+    }
+
+    /// The fewest RK4 substeps per period that resolve the stiffest contact mode (see
+    /// [`MAX_OMEGA_STEP`]), and never fewer than `at_least`: what `substeps = "auto"` takes.
+    pub fn needed_substeps(&self, at_least: u32) -> u32 {
+        let Ok(arm) = TwoLinkPlanar::new(self.arm) else {
+            return at_least.max(1);
+        };
+        let needed = (self.period_s * self.contact_omega_rad_s(&arm) / MAX_OMEGA_STEP).ceil();
+        if needed.is_finite() && needed >= 1.0 {
+            (needed.min(f64::from(u32::MAX)) as u32).max(at_least)
+        } else {
+            at_least.max(1)
+        }
+    }
+
+    /// The fastest contact mode's natural frequency on the smallest effective tip mass
+    /// [rad/s].
+    fn contact_omega_rad_s(&self, arm: &TwoLinkPlanar) -> f64 {
+        let env = &self.environment;
+        let mass_kg = arm.min_tip_mass_kg() + env.mass_kg;
+        let (k, c) = (env.stiffness_n_per_m, env.damping_ns_per_m);
+        let discriminant = c * c - 4.0 * mass_kg * k;
+        if discriminant < 0.0 {
+            (k / mass_kg).sqrt()
+        } else {
+            (c + discriminant.sqrt()) / (2.0 * mass_kg)
         }
     }
 
@@ -123,6 +179,18 @@ impl SimConfig {
         self.sensor.validate().map_err(|e| e.under("sensor"))?;
         require_finite("load_n[0]", self.load_n[0])?;
         require_finite("load_n[1]", self.load_n[1])?;
+        require_finite("torque_delay_s", self.torque_delay_s)?;
+        let max_s = f64::from(super::delay::MAX_DELAY_CYCLES) * self.period_s;
+        if !(0.0..=max_s).contains(&self.torque_delay_s) {
+            return Err(ConfigError::new(
+                "torque_delay_s",
+                format!(
+                    "must be from 0 to {max_s} s ({} cycles), got {}; it is a study option                      (0 for none)",
+                    super::delay::MAX_DELAY_CYCLES,
+                    self.torque_delay_s
+                ),
+            ));
+        }
         for (key, d) in [
             ("torque_delay_cycles", self.torque_delay_cycles),
             ("sensor_delay_cycles", self.sensor_delay_cycles),
@@ -136,6 +204,17 @@ impl SimConfig {
                     ),
                 ));
             }
+        }
+        let (whole, _) = self.torque_delay_resolved();
+        if whole > super::delay::MAX_DELAY_CYCLES {
+            return Err(ConfigError::new(
+                "torque_delay_s",
+                format!(
+                    "with torque_delay_cycles = {} the delay comes to {whole} whole cycles,                      beyond the {} the plant offers: lower one of them",
+                    self.torque_delay_cycles,
+                    super::delay::MAX_DELAY_CYCLES
+                ),
+            ));
         }
         arm.inverse_kinematics(self.start.tip_m, self.start.elbow)
             .map_err(|e| ConfigError::new("start.tip_m", e.to_string()))?;
@@ -151,12 +230,7 @@ impl SimConfig {
         let env = &self.environment;
         let mass_kg = arm.min_tip_mass_kg() + env.mass_kg;
         let (k, c) = (env.stiffness_n_per_m, env.damping_ns_per_m);
-        let discriminant = c * c - 4.0 * mass_kg * k;
-        let omega_rad_s = if discriminant < 0.0 {
-            (k / mass_kg).sqrt()
-        } else {
-            (c + discriminant.sqrt()) / (2.0 * mass_kg)
-        };
+        let omega_rad_s = self.contact_omega_rad_s(arm);
         let step_s = self.step_s();
         let omega_step = omega_rad_s * step_s;
         if omega_step <= MAX_OMEGA_STEP {
@@ -174,6 +248,21 @@ impl SimConfig {
                 self.substeps
             ),
         ))
+    }
+}
+
+/// Substeps of `step_s` that `delay_s` covers, rounded up (a delay within 1e-6 of a substep
+/// boundary is that boundary, so 0.5 ms at 0.1 ms substeps is exactly 5).
+pub fn substeps_of(delay_s: f64, step_s: f64) -> u64 {
+    if !(delay_s.is_finite() && delay_s > 0.0 && step_s > 0.0) {
+        return 0;
+    }
+    let x = delay_s / step_s;
+    let nearest = x.round();
+    if (x - nearest).abs() < 1e-6 {
+        nearest as u64
+    } else {
+        x.ceil() as u64
     }
 }
 
@@ -262,6 +351,44 @@ mod tests {
         c.environment = EnvironmentConfig::free_space();
         c.substeps = 1;
         c.validate().unwrap();
+    }
+
+    #[test]
+    fn torque_delay_s_resolves_to_whole_cycles_and_substeps() {
+        let mut c = SimConfig::paper();
+        assert_eq!(c.torque_delay_resolved(), (0, 0));
+        c.torque_delay_s = 0.5e-3;
+        assert_eq!(c.torque_delay_resolved(), (0, 5));
+        c.torque_delay_s = 0.545e-3; // rounded up to the next substep
+        assert_eq!(c.torque_delay_resolved(), (0, 6));
+        assert!((c.torque_delay_cycles_resolved() - 0.6).abs() < 1e-12);
+        c.torque_delay_s = 2.0e-3;
+        c.torque_delay_cycles = 1;
+        assert_eq!(c.torque_delay_resolved(), (3, 0));
+        c.validate().unwrap();
+        c.torque_delay_s = -1e-3;
+        assert_eq!(c.validate().unwrap_err().key, "torque_delay_s");
+        c.torque_delay_s = 15.5e-3;
+        c.torque_delay_cycles = 1;
+        let err = c.validate().unwrap_err();
+        assert!(err.problem.contains("16 whole cycles"), "{err}");
+    }
+
+    #[test]
+    fn needed_substeps_is_what_validation_asks_for() {
+        let mut c = SimConfig::paper();
+        // Paper: 586 rad/s needs 6; never below the floor asked for.
+        assert_eq!(c.needed_substeps(1), 6);
+        assert_eq!(c.needed_substeps(10), 10);
+        for ke in [3.16e6, 1e8, 1e9] {
+            c.environment.stiffness_n_per_m = ke;
+            c.substeps = c.needed_substeps(10);
+            c.validate().unwrap();
+            c.substeps -= 1;
+            if c.substeps >= 10 {
+                assert_eq!(c.validate().unwrap_err().key, "substeps", "{ke}");
+            }
+        }
     }
 
     #[test]

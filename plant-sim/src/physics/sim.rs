@@ -38,6 +38,11 @@ pub struct Sim {
     /// Study options: the torque applied and the force published, whole steps late.
     torque_delay: DelayLine<JointVec<2>>,
     sensor_delay: DelayLine<TaskVec<2>>,
+    /// Substeps of each period over which the previous torque is still held (the fraction
+    /// of `torque_delay_s`).
+    delay_switch: u32,
+    /// The last period was on the brakes (or none ran yet): no torque to hold before a new one.
+    from_brakes: bool,
 }
 
 impl Sim {
@@ -66,8 +71,13 @@ impl Sim {
             steps: 0,
             diverged: false,
             load_n: TaskVec::<2>::new(config.load_n[0], config.load_n[1]),
-            torque_delay: DelayLine::new(config.torque_delay_cycles, JointVec::<2>::zeros()),
+            torque_delay: DelayLine::new(
+                config.torque_delay_resolved().0,
+                JointVec::<2>::zeros(),
+            ),
             sensor_delay: DelayLine::new(config.sensor_delay_cycles, TaskVec::<2>::zeros()),
+            delay_switch: config.torque_delay_resolved().1,
+            from_brakes: true,
         })
     }
 
@@ -79,12 +89,34 @@ impl Sim {
     /// [`Sim::reset_to`]); time still advances, so the shell's clock and sequence numbers stay
     /// consistent, and the next step tries again from the kept state.
     ///
-    /// With `torque_delay_cycles = d` the torque held is the one given `d` steps earlier.
+    /// With `torque_delay_cycles = d` the torque held is the one given `d` steps earlier;
+    /// with a fraction of a cycle in `torque_delay_s` the previous torque is held over the
+    /// first substeps of the period (see [`Sim::step_arriving`]).
     pub fn step(&mut self, tau_nm: &JointVec<2>) {
+        self.step_arriving(tau_nm, 0);
+    }
+
+    /// Advances one period in which `tau_nm` arrives `arrival_substeps` substeps after its
+    /// start: the torque held over the last period acts before it, `tau_nm` from then on (a
+    /// drive that applies a set-point when it arrives). The study delays come on top (the
+    /// switch is clamped to the period: a torque arriving later acts from the next period).
+    /// After a period on the brakes there is no torque to hold, and `tau_nm` acts
+    /// throughout. `arrival_substeps = 0` is [`Sim::step`]'s zero-order hold, bit for bit.
+    pub fn step_arriving(&mut self, tau_nm: &JointVec<2>, arrival_substeps: u32) {
         let tau_nm = &self.torque_delay.push(*tau_nm);
+        let switch = if self.from_brakes {
+            0
+        } else {
+            self.delay_switch
+                .saturating_add(arrival_substeps)
+                .min(self.substeps)
+        };
+        let before = self.tau_nm;
+        self.from_brakes = false;
         let h = self.step_s;
         let (mut q, mut qd) = (self.q_rad, self.qd_rad_s);
-        for _ in 0..self.substeps {
+        for i in 0..self.substeps {
+            let tau_nm = if i < switch { &before } else { tau_nm };
             let a1 = self.acceleration(&q, &qd, tau_nm);
             let (q2, qd2) = (q + qd * (0.5 * h), qd + a1 * (0.5 * h));
             let a2 = self.acceleration(&q2, &qd2, tau_nm);
@@ -109,6 +141,7 @@ impl Sim {
     /// applied (a real drive holds its pose until a controller commands it).
     pub fn hold(&mut self) {
         self.steps += 1;
+        self.from_brakes = true;
         self.qd_rad_s = JointVec::<2>::zeros();
         self.tau_nm = JointVec::<2>::zeros();
     }
@@ -190,6 +223,11 @@ impl Sim {
     /// Number of [`Sim::step`] calls so far.
     pub fn steps(&self) -> u64 {
         self.steps
+    }
+
+    /// RK4 substeps per period.
+    pub fn substeps(&self) -> u32 {
+        self.substeps
     }
 
     /// Publish period \[s\] (one step).

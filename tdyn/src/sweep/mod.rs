@@ -91,6 +91,20 @@ pub struct PointResult {
     pub sim_s: f64,
 }
 
+impl PointResult {
+    /// A point the plant's or the controller's configuration checks refuse, with their message.
+    fn refused(values: Vec<Value>, reason: String) -> PointResult {
+        PointResult {
+            values,
+            figures: Vec::new(),
+            verdict: Verdict::Refused,
+            reason: Some(reason),
+            prediction: None,
+            sim_s: 0.0,
+        }
+    }
+}
+
 /// What the sweep printed at the end, and its exit code.
 #[derive(Debug)]
 pub struct SweepOutcome {
@@ -187,7 +201,7 @@ fn run_point(
         Err((why, (ctrl, plant))) => {
             return Ok(PointResult {
                 values,
-                figures: Vec::new(),
+                figures: vec![("substeps".into(), Some(f64::from(plant.substeps)))],
                 verdict: Verdict::Refused,
                 reason: Some(why),
                 prediction: predict::predict(&ctrl, &plant)?,
@@ -226,6 +240,8 @@ fn run_point(
             Some(ran.record.summary.safe_entries as f64),
         ));
     }
+    // The RK4 substeps the point ran with (`plant.substeps = "auto"` picks them per point).
+    figures.push(("substeps".into(), Some(f64::from(plant.substeps))));
     let (mut verdict, mut reason) = (ran.verdict, ran.reason);
     // An unstable contact loop need not leave the watchdog's envelope: with a delay it grows
     // until the tip bounces off the surface, and the unilateral contact and the torque rate
@@ -319,13 +335,13 @@ pub fn run(args: &SweepArgs, stop: Arc<AtomicBool>) -> Result<SweepOutcome> {
     let failure: Mutex<Option<(usize, String)>> = Mutex::new(None);
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
-    let abort = AtomicBool::new(false);
+    let refused = AtomicUsize::new(0);
     let keep = args.keep_runs.then(|| out_dir.join("points"));
     std::thread::scope(|s| {
         for _ in 0..jobs.min(n) {
             s.spawn(|| {
                 loop {
-                    if stop.load(Ordering::Relaxed) || abort.load(Ordering::Relaxed) {
+                    if stop.load(Ordering::Relaxed) {
                         break;
                     }
                     let i = next.fetch_add(1, Ordering::Relaxed);
@@ -335,23 +351,24 @@ pub fn run(args: &SweepArgs, stop: Arc<AtomicBool>) -> Result<SweepOutcome> {
                     let dir = keep.as_ref().map(|d| d.join(format!("{i:04}")));
                     let r = point_text(&base, &sets, &points[i])
                         .and_then(|t| run_point(&file, &t, points[i].clone(), dir.as_deref()));
-                    match r {
-                        Ok(r) => results.lock().expect("no worker panics")[i] = Some(r),
-                        Err(m) => {
-                            let mut f = failure.lock().expect("no worker panics");
-                            if f.as_ref().is_none_or(|(j, _)| i < *j) {
-                                *f = Some((i, m));
-                            }
-                            abort.store(true, Ordering::Relaxed);
+                    // A point the plant or the controller refuses is a row with its reason; the
+                    // sweep goes on (it fails only when every point is refused so).
+                    let r = r.unwrap_or_else(|m| {
+                        let mut f = failure.lock().expect("no worker panics");
+                        if f.as_ref().is_none_or(|(j, _)| i < *j) {
+                            *f = Some((i, m.clone()));
                         }
-                    }
+                        refused.fetch_add(1, Ordering::Relaxed);
+                        PointResult::refused(points[i].clone(), m)
+                    });
+                    results.lock().expect("no worker panics")[i] = Some(r);
                     done.fetch_add(1, Ordering::Relaxed);
                 }
             });
         }
         let mut last = Instant::now();
         while done.load(Ordering::Relaxed) < n
-            && !(abort.load(Ordering::Relaxed) || stop.load(Ordering::Relaxed))
+            && !stop.load(Ordering::Relaxed)
         {
             std::thread::sleep(Duration::from_millis(2));
             if !args.quiet && last.elapsed() > Duration::from_millis(250) {
@@ -374,7 +391,9 @@ pub fn run(args: &SweepArgs, stop: Arc<AtomicBool>) -> Result<SweepOutcome> {
             t0.elapsed().as_secs_f64()
         );
     }
-    if let Some((i, m)) = failure.into_inner().expect("no worker panics") {
+    if let Some((i, m)) = failure.into_inner().expect("no worker panics")
+        && refused.load(Ordering::Relaxed) == n
+    {
         let desc = sets
             .iter()
             .zip(&points[i])

@@ -1,9 +1,11 @@
 //! The sweep's pictures. One key: `sweep.png`, each figure over the key (points coloured by
-//! verdict), with the analysis's predicted stability bound as a dashed line where the
-//! prediction turns from stable to unstable. Two keys: `sweep_map.png`, a heat map of one
-//! figure over both keys (log colour scale; diverged cells crossed, refused ones grey), with
-//! the predicted bound drawn as a red line between the cells predicted stable and the ones
-//! predicted unstable.
+//! verdict, with a legend), with the analysis's predicted stability bound as a dashed line
+//! (the analysis's own bound when the key is the stiffness, else where the prediction turns
+//! from stable to unstable), readable log ticks and the figure on the y axis. Two keys:
+//! `sweep_map.png`, a heat map of one figure over both keys (viridis, a perceptual colour map,
+//! on a log scale with its colour bar; diverged cells crossed, refused ones grey), with the
+//! predicted bound drawn between the cells predicted stable and the ones predicted unstable as
+//! a black line on a white one, which shows on any cell.
 
 use std::path::Path;
 
@@ -99,7 +101,7 @@ fn line_plots(t: &Table, k: usize, path: &Path) -> PlotResult {
     let key = &t.sets[k].key;
     let log_x = t.sets[k].values.is_log();
     let root = root.titled(
-        &format!("sweep over {key}: blue settled, red diverged, orange safe mode; dashed: predicted stability bound"),
+        &format!("sweep over {key}: figures by verdict; dashed red: predicted stability bound"),
         ("sans-serif", 22),
     )?;
     let panels = root.split_evenly((rows_n, cols));
@@ -115,8 +117,17 @@ fn line_plots(t: &Table, k: usize, path: &Path) -> PlotResult {
     } else {
         (x_lo - 0.5, x_hi + 0.5)
     };
-    // Where the prediction turns: between neighbours (geometric mean on a log axis).
-    let bounds: Vec<f64> = pts
+    // The analysis's bound itself when the key is the stiffness it bounds; else where the
+    // prediction turns, between neighbours (geometric mean on a log axis).
+    let stiffness_key = key.ends_with("stiffness_n_per_m");
+    let mut analysis_bounds: Vec<f64> = pts
+        .iter()
+        .filter_map(|(_, r)| r.prediction?.ke_bound_n_per_m)
+        .filter(|b| *b > 0.0 && (x_lo..=x_hi).contains(b))
+        .collect();
+    analysis_bounds.sort_by(f64::total_cmp);
+    analysis_bounds.dedup_by(|a, b| (*a / *b - 1.0).abs() < 1e-6);
+    let turns = pts
         .windows(2)
         .filter_map(|w| {
             let (a, b) = (w[0].1.prediction?, w[1].1.prediction?);
@@ -127,8 +138,21 @@ fn line_plots(t: &Table, k: usize, path: &Path) -> PlotResult {
                     0.5 * (w[0].0 + w[1].0)
                 }
             })
-        })
-        .collect();
+        });
+    let bounds: Vec<f64> = if stiffness_key && !analysis_bounds.is_empty() {
+        analysis_bounds
+    } else {
+        turns.collect()
+    };
+    let verdicts: Vec<Verdict> = [
+        Verdict::Settled,
+        Verdict::Diverged,
+        Verdict::SafeMode,
+        Verdict::Refused,
+    ]
+    .into_iter()
+    .filter(|v| pts.iter().any(|(_, r)| r.verdict == *v))
+    .collect();
     for (panel, name) in panels.iter().zip(&figs) {
         let vals: Vec<(f64, f64, Verdict)> = pts
             .iter()
@@ -150,32 +174,62 @@ fn line_plots(t: &Table, k: usize, path: &Path) -> PlotResult {
         let mut b = ChartBuilder::on(panel);
         b.caption(name, ("sans-serif", 20))
             .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(70);
+            .x_label_area_size(48)
+            .y_label_area_size(90);
+        let y_desc = name.clone();
         macro_rules! draw {
             ($chart:expr) => {{
                 let mut chart = $chart;
                 chart
                     .configure_mesh()
                     .x_desc(key.as_str())
+                    .y_desc(y_desc.as_str())
+                    .x_label_formatter(&|x: &f64| tick(*x))
+                    .y_label_formatter(&|y: &f64| tick(*y))
                     .label_style(("sans-serif", 14))
+                    .axis_desc_style(("sans-serif", 15))
                     .draw()?;
                 chart.draw_series(LineSeries::new(
                     vals.iter().map(|v| (v.0, v.1)),
                     BLACK.mix(0.4).stroke_width(1),
                 ))?;
-                chart.draw_series(
-                    vals.iter()
-                        .map(|v| Circle::new((v.0, v.1), 4, verdict_color(v.2).filled())),
-                )?;
-                for x in &bounds {
-                    chart.draw_series(DashedLineSeries::new(
+                for v in &verdicts {
+                    let c = verdict_color(*v);
+                    chart
+                        .draw_series(
+                            vals.iter()
+                                .filter(|p| p.2 == *v)
+                                .map(|p| Circle::new((p.0, p.1), 4, c.filled())),
+                        )?
+                        .label(v.name())
+                        .legend(move |(x, y)| Circle::new((x + 8, y), 4, c.filled()));
+                }
+                for (n, x) in bounds.iter().enumerate() {
+                    let series = chart.draw_series(DashedLineSeries::new(
                         [(*x, lo), (*x, hi)],
                         8,
                         5,
                         RED.stroke_width(2),
                     ))?;
+                    if n == 0 {
+                        series
+                            .label(if stiffness_key {
+                                format!("predicted bound {}", tick(*x))
+                            } else {
+                                "prediction turns unstable".to_string()
+                            })
+                            .legend(|(x, y)| {
+                                PathElement::new(vec![(x, y), (x + 16, y)], RED.stroke_width(2))
+                            });
+                    }
                 }
+                chart
+                    .configure_series_labels()
+                    .background_style(WHITE.mix(0.85))
+                    .border_style(BLACK.mix(0.3))
+                    .label_font(("sans-serif", 13))
+                    .position(SeriesLabelPosition::UpperLeft)
+                    .draw()?;
             }};
         }
         if log_x {
@@ -226,19 +280,24 @@ fn heat_map(t: &Table, kx: usize, ky: usize, figure: &str, path: &Path) -> PlotR
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), v| {
             (l.min(v.log10()), h.max(v.log10()))
         });
-    let span = if hi > lo { hi - lo } else { 1.0 };
-    let color = |v: f64| {
-        let s = ((v.log10() - lo) / span).clamp(0.0, 1.0);
-        HSLColor(0.66 * (1.0 - s), 0.85, 0.5)
+    let (lo, hi) = if lo.is_finite() && hi > lo {
+        (lo, hi)
+    } else if lo.is_finite() {
+        (lo - 0.5, hi + 0.5)
+    } else {
+        (0.0, 1.0)
     };
-    let root = BitMapBackend::new(path, (1400, 300 + 70 * ny.max(1) as u32)).into_drawing_area();
+    let span = hi - lo;
+    let color = |v: f64| viridis((v.log10() - lo) / span);
+    let height = 300 + 70 * ny.max(1) as u32;
+    let root = BitMapBackend::new(path, (1500, height)).into_drawing_area();
     root.fill(&WHITE)?;
+    let (root, bar_area) = root.split_horizontally(1330);
+    colour_bar(&bar_area, figure, lo, hi)?;
     let mut chart = ChartBuilder::on(&root)
         .caption(
             format!(
-                "{figure} (colour, log scale {:.3e} .. {:.3e}); X diverged, grey refused; red line: predicted stability bound",
-                10f64.powf(lo),
-                10f64.powf(hi)
+                "{figure} (colour bar: log scale); X did not settle, grey refused; black on white: predicted stability bound"
             ),
             ("sans-serif", 18),
         )
@@ -297,26 +356,106 @@ fn heat_map(t: &Table, kx: usize, ky: usize, figure: &str, path: &Path) -> PlotR
         }
     }
     let stable = |i: i32, j: i32| cell(i, j).and_then(|r| r.prediction).map(|p| p.stable);
-    let red = RED.stroke_width(5);
-    for i in 0..nx {
-        for j in 0..ny {
-            let Some(s) = stable(i, j) else { continue };
-            if i + 1 < nx && stable(i + 1, j).is_some_and(|o| o != s) {
-                chart.draw_series(std::iter::once(PathElement::new(
-                    vec![(e(i + 1), e(j)), (e(i + 1), e(j + 1))],
-                    red,
-                )))?;
-            }
-            if j + 1 < ny && stable(i, j + 1).is_some_and(|o| o != s) {
-                chart.draw_series(std::iter::once(PathElement::new(
-                    vec![(e(i), e(j + 1)), (e(i + 1), e(j + 1))],
-                    red,
-                )))?;
+    // The bound: a black line on a wider white one, visible on every colour of the map.
+    for style in [WHITE.stroke_width(9), BLACK.stroke_width(4)] {
+        for i in 0..nx {
+            for j in 0..ny {
+                let Some(s) = stable(i, j) else { continue };
+                if i + 1 < nx && stable(i + 1, j).is_some_and(|o| o != s) {
+                    chart.draw_series(std::iter::once(PathElement::new(
+                        vec![(e(i + 1), e(j)), (e(i + 1), e(j + 1))],
+                        style,
+                    )))?;
+                }
+                if j + 1 < ny && stable(i, j + 1).is_some_and(|o| o != s) {
+                    chart.draw_series(std::iter::once(PathElement::new(
+                        vec![(e(i), e(j + 1)), (e(i + 1), e(j + 1))],
+                        style,
+                    )))?;
+                }
             }
         }
     }
     root.present()?;
     Ok(())
+}
+
+/// The colour bar of the heat map: `10^lo .. 10^hi` of `figure`, log scale.
+fn colour_bar<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    figure: &str,
+    lo: f64,
+    hi: f64,
+) -> PlotResult
+where
+    DB::ErrorType: 'static,
+{
+    let (a, b) = (10f64.powf(lo), 10f64.powf(hi));
+    let mut chart = ChartBuilder::on(area)
+        .margin_top(60)
+        .margin_bottom(80)
+        .margin_right(10)
+        .y_label_area_size(90)
+        .build_cartesian_2d(0.0..1.0, (a..b).log_scale())?;
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .disable_x_axis()
+        .y_desc(figure)
+        .y_label_formatter(&|y: &f64| tick(*y))
+        .label_style(("sans-serif", 13))
+        .axis_desc_style(("sans-serif", 14))
+        .draw()?;
+    let steps = 128;
+    chart.draw_series((0..steps).map(|k| {
+        let (s0, s1) = (k as f64 / steps as f64, (k + 1) as f64 / steps as f64);
+        let (y0, y1) = (10f64.powf(lo + s0 * (hi - lo)), 10f64.powf(lo + s1 * (hi - lo)));
+        Rectangle::new([(0.0, y0), (1.0, y1)], viridis(0.5 * (s0 + s1)).filled())
+    }))?;
+    Ok(())
+}
+
+/// Viridis (perceptually uniform, readable in grey and by the colour-blind) at `s` in
+/// `[0, 1]`: linear between nine of its colours.
+fn viridis(s: f64) -> RGBColor {
+    const STOPS: [(u8, u8, u8); 9] = [
+        (68, 1, 84),
+        (72, 40, 120),
+        (62, 73, 137),
+        (49, 104, 142),
+        (38, 130, 142),
+        (31, 158, 137),
+        (53, 183, 121),
+        (110, 206, 88),
+        (253, 231, 37),
+    ];
+    let x = if s.is_finite() { s.clamp(0.0, 1.0) } else { 0.0 } * (STOPS.len() - 1) as f64;
+    let i = (x.floor() as usize).min(STOPS.len() - 2);
+    let f = x - i as f64;
+    let mix = |a: u8, b: u8| (f64::from(a) + f * (f64::from(b) - f64::from(a))).round() as u8;
+    let (p, q) = (STOPS[i], STOPS[i + 1]);
+    RGBColor(mix(p.0, q.0), mix(p.1, q.1), mix(p.2, q.2))
+}
+
+/// An axis tick: `1e5`, `3.2e7` for large or small magnitudes, else up to 3 decimals (never
+/// `100000000.0`).
+fn tick(x: f64) -> String {
+    if x == 0.0 || !x.is_finite() {
+        return format!("{x}");
+    }
+    let a = x.abs();
+    if (1e-3..1e4).contains(&a) {
+        let r = (x * 1000.0).round() / 1000.0;
+        return format!("{r}");
+    }
+    let e = a.log10().floor();
+    let m = x / 10f64.powf(e);
+    let m = (m * 100.0).round() / 100.0;
+    if (m - m.round()).abs() < 1e-9 {
+        format!("{}e{}", m.round(), e)
+    } else {
+        format!("{m}e{e}")
+    }
 }
 
 /// A value as a short axis label (3 significant digits).
@@ -325,5 +464,35 @@ fn short(v: &super::spec::Value) -> String {
         Some(x) if x != 0.0 && (x.abs() >= 1e4 || x.abs() < 1e-2) => format!("{x:.2e}"),
         Some(x) => format!("{}", (x * 1000.0).round() / 1000.0),
         None => v.text(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn log_ticks_read_as_powers_of_ten() {
+        assert_eq!(tick(1e8), "1e8");
+        assert_eq!(tick(3.16e6), "3.16e6");
+        assert_eq!(tick(2.5e-5), "2.5e-5");
+        assert_eq!(tick(250.0), "250");
+        assert_eq!(tick(0.125), "0.125");
+    }
+
+    #[test]
+    fn viridis_runs_from_purple_to_yellow_and_clamps() {
+        assert_eq!(viridis(0.0), RGBColor(68, 1, 84));
+        assert_eq!(viridis(1.0), RGBColor(253, 231, 37));
+        assert_eq!(viridis(-3.0), viridis(0.0));
+        assert_eq!(viridis(f64::NAN), viridis(0.0));
+        // Lightness rises monotonically (perceptual order).
+        let lum = |c: RGBColor| 0.2126 * f64::from(c.0) + 0.7152 * f64::from(c.1) + 0.0722 * f64::from(c.2);
+        let mut last = -1.0;
+        for k in 0..=20 {
+            let l = lum(viridis(k as f64 / 20.0));
+            assert!(l > last, "{k}: {l} after {last}");
+            last = l;
+        }
     }
 }
