@@ -250,7 +250,14 @@ impl SampledLoop {
 /// (so [`SampledLoop::validate`] names it).
 pub fn split_cycles(delay_cycles: f64) -> (usize, f64) {
     if !(delay_cycles.is_finite() && delay_cycles >= 0.0) {
-        return (0, if delay_cycles.is_nan() { f64::NAN } else { -1.0 });
+        return (
+            0,
+            if delay_cycles.is_nan() {
+                f64::NAN
+            } else {
+                -1.0
+            },
+        );
     }
     let nearest = delay_cycles.round();
     if (delay_cycles - nearest).abs() < 1e-9 {

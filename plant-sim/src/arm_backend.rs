@@ -63,11 +63,9 @@ impl<A: Arm> Backend for ArmBackend<A> {
     fn apply_arriving(&mut self, tau_nm: &[f64; MAX_DOF], arrival: f64) {
         let mut tau = Joints::zeros();
         tau.as_mut_slice().copy_from_slice(tau_nm);
-        let j = crate::physics::config::substeps_of(
-            arrival * self.sim.period_s(),
-            self.sim.step_s(),
-        )
-        .min(u64::from(self.sim.substeps()));
+        let j =
+            crate::physics::config::substeps_of(arrival * self.sim.period_s(), self.sim.step_s())
+                .min(u64::from(self.sim.substeps()));
         self.sim.step_arriving(&tau, j as u32);
     }
 

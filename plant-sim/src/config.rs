@@ -412,7 +412,9 @@ impl ValidatedPlant {
                          names the fewest the table needs)",
                     ));
                 }
-                if p.torque_delay_cycles != 0 || p.sensor_delay_cycles != 0 || p.torque_delay_s != 0.0
+                if p.torque_delay_cycles != 0
+                    || p.sensor_delay_cycles != 0
+                    || p.torque_delay_s != 0.0
                 {
                     return Err(ConfigError::new(
                         file,
@@ -568,10 +570,18 @@ mod tests {
     fn torque_timing_defaults_to_arrival_and_names_the_choices() {
         let v = ValidatedPlant::from_text("paper", PAPER_SCENARIO).unwrap();
         assert_eq!(v.raw.torque_timing, TorqueTiming::Arrival);
-        let t = PAPER_SCENARIO.replacen("substeps = 10", "substeps = 10\ntorque_timing = \"next_tick\"", 1);
+        let t = PAPER_SCENARIO.replacen(
+            "substeps = 10",
+            "substeps = 10\ntorque_timing = \"next_tick\"",
+            1,
+        );
         let v = ValidatedPlant::from_text("s.toml", &t).unwrap();
         assert_eq!(v.raw.torque_timing, TorqueTiming::NextTick);
-        let t = PAPER_SCENARIO.replacen("substeps = 10", "substeps = 10\ntorque_timing = \"soon\"", 1);
+        let t = PAPER_SCENARIO.replacen(
+            "substeps = 10",
+            "substeps = 10\ntorque_timing = \"soon\"",
+            1,
+        );
         let e = ValidatedPlant::from_text("s.toml", &t).unwrap_err();
         assert!(e.to_string().contains("arrival"), "{e}");
     }

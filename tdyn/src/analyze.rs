@@ -369,7 +369,10 @@ pub fn analyze(args: &AnalyzeArgs, stop: &AtomicBool) -> Result<Analysis> {
     })?;
     // The lightest pose of the task's path, when the files hold a whole scenario: the loop is
     // stiffest there (the start pose alone was 25 % optimistic on the paper's slide).
-    let candidates = [Some((controller_source.clone(), controller_text.clone())), scenario.clone()];
+    let candidates = [
+        Some((controller_source.clone(), controller_text.clone())),
+        scenario.clone(),
+    ];
     let path = candidates
         .iter()
         .flatten()
@@ -377,7 +380,9 @@ pub fn analyze(args: &AnalyzeArgs, stop: &AtomicBool) -> Result<Analysis> {
     let (contact_pose_m, contact_pose_source, m_eff) = match path {
         Some((file, (pose, t, m))) => (
             pose,
-            format!("the lightest pose of {file}'s task path, at t = {t:.2} s (sampled every 10 ms)"),
+            format!(
+                "the lightest pose of {file}'s task path, at t = {t:.2} s (sampled every 10 ms)"
+            ),
             m,
         ),
         None => (contact_pose_m, contact_pose_source, m_eff),
@@ -414,9 +419,7 @@ pub fn analyze(args: &AnalyzeArgs, stop: &AtomicBool) -> Result<Analysis> {
             force_filter,
             ..SampledLoop::new(controller.period_s, controller.discretization, m_eff[i])
                 .with_delays(timing.torque_delay_cycles, timing.sensor_delay_cycles)
-                .with_torque_delay(
-                    timing.torque_delay_cycles as f64 + timing.torque_delay_fraction,
-                )
+                .with_torque_delay(timing.torque_delay_cycles as f64 + timing.torque_delay_fraction)
         };
         let report = if *name == CONTACT_AXIS {
             analyze_axis_sampled(&spec, &env, &lp, &EXTRA_DELAYS, Some(stop))
@@ -614,7 +617,9 @@ fn timing(
     )?;
     // plant.torque_delay_s, resolved to the plant's substep as the plant applies it.
     let delay_s = plant.and_then(|p| p.torque_delay_s).unwrap_or(0.0);
-    if !(delay_s.is_finite() && (0.0..=MAX_DELAY_CYCLES as f64 * controller.period_s).contains(&delay_s)) {
+    if !(delay_s.is_finite()
+        && (0.0..=MAX_DELAY_CYCLES as f64 * controller.period_s).contains(&delay_s))
+    {
         return Err(BadInput(format!(
             "{plant_file} plant.torque_delay_s = {delay_s}: the plant's delay study option takes 0 to {} s",
             MAX_DELAY_CYCLES as f64 * controller.period_s
@@ -635,9 +640,8 @@ fn timing(
     if delay_s > 0.0 {
         source.push(format!("{plant_file} plant.torque_delay_s"));
     }
-    let (total_whole, fraction) = tdyn_analysis::sampled::split_cycles(
-        (timing_delay + plant_torque) as f64 + delay_s_cycles,
-    );
+    let (total_whole, fraction) =
+        tdyn_analysis::sampled::split_cycles((timing_delay + plant_torque) as f64 + delay_s_cycles);
     let mut reason = format!("{timing_delay} from the timing ({why})");
     if delay_s > 0.0 {
         let _ = write!(
@@ -1446,8 +1450,8 @@ fn loop_plot(l: &ContactLoop, x: &AxisAnalysis, path: &Path) -> PlotResult {
         for i in 0..1200 {
             let w = w_lo * (w_hi / w_lo).powf(i as f64 / 1199.0);
             let s = C64::new(0.0, w);
-            let lw = e.eval(s) * n.eval(s) / (g.eval(s) * d.eval(s))
-                * C64::new(0.0, -w * delay_s).exp();
+            let lw =
+                e.eval(s) * n.eval(s) / (g.eval(s) * d.eval(s)) * C64::new(0.0, -w * delay_s).exp();
             let db = 20.0 * lw.norm().log10();
             let mut ph = lw.arg().to_degrees();
             if let Some(p) = last_phase {
@@ -1552,7 +1556,13 @@ fn loop_plot(l: &ContactLoop, x: &AxisAnalysis, path: &Path) -> PlotResult {
         .label_style(("sans-serif", 16))
         .axis_desc_style(("sans-serif", 18))
         .draw()?;
-    crate::plots::line(&mut chart, free.iter().map(|p| (p.0, p.2)), blue, 2, "no delay")?;
+    crate::plots::line(
+        &mut chart,
+        free.iter().map(|p| (p.0, p.2)),
+        blue,
+        2,
+        "no delay",
+    )?;
     crate::plots::line(
         &mut chart,
         delayed.iter().map(|p| (p.0, p.2)),
@@ -1560,7 +1570,13 @@ fn loop_plot(l: &ContactLoop, x: &AxisAnalysis, path: &Path) -> PlotResult {
         2,
         "with the delay",
     )?;
-    crate::plots::line(&mut chart, [(w_lo, -180.0), (w_hi, -180.0)], BLACK, 1, "-180 deg")?;
+    crate::plots::line(
+        &mut chart,
+        [(w_lo, -180.0), (w_hi, -180.0)],
+        BLACK,
+        1,
+        "-180 deg",
+    )?;
     for (m, c) in [(m_free, blue), (m_del, orange)] {
         if let Some((pm, w)) = m.0 {
             chart.draw_series(std::iter::once(PathElement::new(
@@ -1647,7 +1663,11 @@ fn step_plot(l: &ContactLoop, x: &AxisAnalysis, path: &Path) -> PlotResult {
         resp.f_n
             .iter()
             .copied()
-            .chain(sampled.iter().flat_map(|s| s.f_n.iter().map(|f| f.clamp(-cap, cap))))
+            .chain(
+                sampled
+                    .iter()
+                    .flat_map(|s| s.f_n.iter().map(|f| f.clamp(-cap, cap))),
+            )
             .chain([0.0, STEP_FORCE_N]),
         0.05,
         1e-6,
@@ -1705,7 +1725,10 @@ fn step_plot(l: &ContactLoop, x: &AxisAnalysis, path: &Path) -> PlotResult {
             held,
             orange,
             2,
-            &format!("sampled loop, read at each sample ({} cycles of torque delay)", num(delay)),
+            &format!(
+                "sampled loop, read at each sample ({} cycles of torque delay)",
+                num(delay)
+            ),
         )?;
     }
     crate::plots::line(

@@ -355,7 +355,12 @@ pub fn run(args: &RunArgs, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
     let (physics, arm) = kind.figures(&record);
     let sim_s = record.rows.len() as f64 * record.period_s;
     let delay_margin = plant_summary.as_ref().and_then(|p| {
-        crate::sweep::predict::delay_margin(&plan.ctrl, &plan.plant, plan.clock, p.end_to_end.p99_ns)
+        crate::sweep::predict::delay_margin(
+            &plan.ctrl,
+            &plan.plant,
+            plan.clock,
+            p.end_to_end.p99_ns,
+        )
     });
     let summary = Summary {
         delay_margin,

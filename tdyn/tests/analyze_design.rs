@@ -769,7 +769,9 @@ fn bounds_by_delay(z: &Value) -> Vec<(u64, f64)> {
 
 /// The verdict assumes the delay the timing produces and says why: 1 cycle for the paper's
 /// timer tick against a real-time plant, 0 for lockstep or tick = state, plus the plant's
-/// study option; the effective mass is the controller model's at the task's start.
+/// study option; the effective mass is the controller model's at the lightest pose of the
+/// task's path (issue 20: the paper's slide ends at y = 2.95 m, where the arm is lighter than
+/// at the start, 6.90 kg).
 #[test]
 fn analyze_assumes_the_timings_delay_and_the_arms_effective_mass() {
     let v = tdyn_json(&["analyze", "--json"]);
@@ -780,27 +782,29 @@ fn analyze_assumes_the_timings_delay_and_the_arms_effective_mass() {
     );
     assert_eq!(t["timing_delay_cycles"], 1);
     assert!(t["reason"].as_str().unwrap().contains("phase"), "{t}");
-    assert_eq!(v["contact_pose_m"][0], 2.05);
+    assert_eq!(v["contact_pose_m"][0], 2.95);
     let z = &v["axes"]["z"];
     let m = z["m_eff_kg"].as_f64().unwrap();
-    assert!((m - 6.900511176195853).abs() < 1e-9, "m_eff {m}");
+    assert!((5.0..5.1).contains(&m), "m_eff {m}");
     assert_eq!(z["sampled_model"], "contact_mode");
     assert_eq!(z["environment_along_axis"], true);
     assert_eq!(v["axes"]["y"]["environment_along_axis"], false);
-    // Bounds for torque delay 1, 2, 3 (issue 7: stable at 1.8e7 but not 3e7 with one cycle).
+    // Bounds for torque delay 1, 2, 3 (issue 20: a lockstep run at 1.47e7 with one cycle
+    // diverges; the start pose's mass put the bound at 1.97e7).
     let b = bounds_by_delay(z);
     assert_eq!(b.iter().map(|x| x.0).collect::<Vec<_>>(), [1, 2, 3]);
-    assert!((1.8e7..3e7).contains(&b[0].1), "{b:?}");
+    assert!((1.3e7..1.47e7).contains(&b[0].1), "{b:?}");
     assert!(b[0].1 > b[1].1 && b[1].1 > b[2].1 && b[2].1 > 1e6, "{b:?}");
     assert_eq!(z["max_stable_ke_discrete"].as_f64(), Some(b[0].1));
 
-    // Lockstep and tick = state: no delay; the bound is the thin band below phase = pi.
+    // Lockstep and tick = state: no delay; the bound is the thin band below phase = pi (at
+    // the lightest pose's 5.05 kg).
     for flags in [&["--plant-clock", "lockstep"][..], &["--tick", "state"][..]] {
         let v = tdyn_json(&[&["analyze", "--json"][..], flags].concat());
         assert_eq!(v["timing"]["torque_delay_cycles"], 0, "{flags:?}");
         let b = bounds_by_delay(&v["axes"]["z"]);
         assert_eq!(b[0].0, 0);
-        assert!((6.5e7..6.81e7).contains(&b[0].1), "{flags:?}: {b:?}");
+        assert!((4.8e7..5.0e7).contains(&b[0].1), "{flags:?}: {b:?}");
     }
 
     // The plant's study options from the scenario, and the flags over them.
@@ -846,7 +850,7 @@ fn analyze_assumes_the_timings_delay_and_the_arms_effective_mass() {
         text.contains("delay assumed: torque 2 cycles, sensor 1 cycle"),
         "{text}"
     );
-    assert!(text.contains("m_eff = 6.90051 kg"), "{text}");
+    assert!(text.contains("m_eff = 5.05321 kg"), "{text}");
 }
 
 #[test]

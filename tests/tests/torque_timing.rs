@@ -42,23 +42,38 @@ fn summary(dir: &Path) -> Value {
     serde_json::from_str(&text).expect("summary.json is JSON")
 }
 
-/// The paper scenario with `torque_timing` (and nothing else) changed.
+/// The paper scenario with 50 substeps (20 us: the arrival is resolved to the substep, so the
+/// lockstep reproduction needs a fine one; 10 would round 100 us and 190 us alike).
+fn fine() -> String {
+    edit(&paper_scenario(), "substeps = 10 ", "substeps = 50 ")
+}
+
+/// The paper scenario (50 substeps) with `torque_timing` changed.
 fn with_timing(timing: &str) -> String {
     edit(
-        &paper_scenario(),
-        "substeps = 10 ",
-        &format!("torque_timing = \"{timing}\"\nsubsteps = 10 "),
+        &fine(),
+        "substeps = 50 ",
+        &format!("torque_timing = \"{timing}\"\nsubsteps = 50 "),
     )
 }
 
-/// The paper scenario in lockstep with the study torque delay `delay_s`.
-fn lockstep_delayed(delay_s: f64) -> String {
-    let text = edit(&paper_scenario(), "clock = \"realtime\"", "clock = \"lockstep\"");
+/// The paper scenario in lockstep with the study torque delay `delay_s` and `substeps`.
+fn lockstep_at(delay_s: f64, substeps: u32) -> String {
+    let text = edit(
+        &paper_scenario(),
+        "clock = \"realtime\"",
+        "clock = \"lockstep\"",
+    );
     edit(
         &text,
         "substeps = 10 ",
-        &format!("torque_delay_s = {delay_s:e}\nsubsteps = 10 "),
+        &format!("torque_delay_s = {delay_s:e}\nsubsteps = {substeps} "),
     )
+}
+
+/// [`lockstep_at`] with the paper's 10 substeps.
+fn lockstep_delayed(delay_s: f64) -> String {
+    lockstep_at(delay_s, 10)
 }
 
 fn fig(s: &Value, name: &str) -> f64 {
@@ -100,7 +115,10 @@ fn half_a_cycle_of_torque_delay_lies_between_none_and_one_cycle() {
         fig(&one, "impact_peak_n"),
     );
     eprintln!("impact peak: no delay {n:.3} N, half a cycle {h:.3} N, one cycle {o:.3} N");
-    assert!(rel(h, n) > 1e-3, "half a cycle changes the impact: {h} vs {n}");
+    assert!(
+        rel(h, n) > 1e-3,
+        "half a cycle changes the impact: {h} vs {n}"
+    );
     assert!(
         (n.min(o)..=n.max(o)).contains(&h),
         "half a cycle ({h}) between none ({n}) and one ({o})"
@@ -126,19 +144,21 @@ fn half_a_cycle_of_torque_delay_lies_between_none_and_one_cycle() {
 #[test]
 fn realtime_arrival_is_reproduced_by_lockstep_at_the_measured_latency() {
     let sb = Sandbox::new("timing-arrival");
-    let ideal = run(&sb, "lockstep", &lockstep_delayed(0.0), &[]);
+    let ideal = run(&sb, "lockstep", &lockstep_at(0.0, 50), &[]);
     let mut report = Vec::new();
     let mut agreed = false;
     for attempt in 0..3 {
         let rt = run(
             &sb,
             &format!("arrival-{attempt}"),
-            &paper_scenario(),
+            &fine(),
             &["--tick", "timer"],
         );
         let plant = &rt["plant"];
         let missed = plant["missed_torques"].as_u64().unwrap_or(u64::MAX);
-        let p50_ns = plant["end_to_end"]["p50_ns"].as_u64().expect("end to end p50");
+        let p50_ns = plant["end_to_end"]["p50_ns"]
+            .as_u64()
+            .expect("end to end p50");
         // The default is arrival: the run reports the delay it implies.
         let m = &rt["delay_margin"];
         assert_eq!(m["torque_timing"], "arrival", "{rt}");
@@ -152,7 +172,7 @@ fn realtime_arrival_is_reproduced_by_lockstep_at_the_measured_latency() {
         let ls = run(
             &sb,
             &format!("reproduce-{attempt}"),
-            &lockstep_delayed(delay_s),
+            &lockstep_at(delay_s, 50),
             &[],
         );
         let mut ok = true;
@@ -193,8 +213,8 @@ fn realtime_arrival_is_reproduced_by_lockstep_at_the_measured_latency() {
 #[test]
 fn period_is_the_delay_free_idealisation_and_next_tick_one_cycle() {
     let sb = Sandbox::new("timing-period");
-    let ideal = run(&sb, "lockstep", &lockstep_delayed(0.0), &[]);
-    let one_cycle = run(&sb, "lockstep-1", &lockstep_delayed(1e-3), &[]);
+    let ideal = run(&sb, "lockstep", &lockstep_at(0.0, 50), &[]);
+    let one_cycle = run(&sb, "lockstep-1", &lockstep_at(1e-3, 50), &[]);
     for (timing, want, tol) in [("period", &ideal, 1e-3), ("next_tick", &one_cycle, 1e-3)] {
         let mut report = Vec::new();
         let mut agreed = false;

@@ -650,9 +650,15 @@ fn fractional_torque_delay_agrees_with_time_simulation_either_side_of_the_bound(
                 v.spectral_radius
             );
             if want_stable {
-                assert!(growth < 0.5, "delay {delay}: growth {growth} below the bound");
+                assert!(
+                    growth < 0.5,
+                    "delay {delay}: growth {growth} below the bound"
+                );
             } else {
-                assert!(growth > 2.0, "delay {delay}: growth {growth} above the bound");
+                assert!(
+                    growth > 2.0,
+                    "delay {delay}: growth {growth} above the bound"
+                );
                 let per_sample = growth.ln() / (0.8 * samples as f64);
                 assert!(
                     (per_sample - v.spectral_radius.ln()).abs() < 5e-3,
@@ -675,8 +681,14 @@ fn fractional_torque_delay_joins_whole_cycles_and_lowers_the_bound() {
         let just_after = radius(&l, &lockstep().with_torque_delay(d as f64 + 1e-7));
         let next = radius(&l, &lockstep().with_delays(d + 1, 0));
         let just_before = radius(&l, &lockstep().with_torque_delay(d as f64 + 1.0 - 1e-7));
-        assert!((whole - just_after).abs() < 1e-5, "{d}: {whole} vs {just_after}");
-        assert!((next - just_before).abs() < 1e-5, "{d}: {next} vs {just_before}");
+        assert!(
+            (whole - just_after).abs() < 1e-5,
+            "{d}: {whole} vs {just_after}"
+        );
+        assert!(
+            (next - just_before).abs() < 1e-5,
+            "{d}: {next} vs {just_before}"
+        );
     }
     let mut last = f64::INFINITY;
     for delay in [0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0] {
@@ -690,7 +702,10 @@ fn fractional_torque_delay_joins_whole_cycles_and_lowers_the_bound() {
         torque_delay_fraction: 1.0,
         ..lockstep()
     };
-    let err = paper_loop(1e6).sampled_verdict(&bad).unwrap_err().to_string();
+    let err = paper_loop(1e6)
+        .sampled_verdict(&bad)
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("torque_delay_fraction"), "{err}");
     let err = paper_loop(1e6)
         .sampled_verdict(&lockstep().with_torque_delay(-0.5))
@@ -714,12 +729,18 @@ fn sampled_step_response_settles_at_the_desired_force_or_grows_beyond_the_bound(
         assert!((last + 100.0).abs() < 0.5, "delay {delay}: ends at {last}");
         // Whole cycles of delay: the force cannot move before the torque acts.
         for k in 0..=(delay.floor() as usize) {
-            assert!(s.f_n[k].abs() < 1e-9, "delay {delay}: f[{k}] = {}", s.f_n[k]);
+            assert!(
+                s.f_n[k].abs() < 1e-9,
+                "delay {delay}: f[{k}] = {}",
+                s.f_n[k]
+            );
         }
     }
     let lp = lockstep().with_torque_delay(1.0);
     let k = bound(&l, &lp);
-    let s = paper_loop(1.25 * k).sampled_step_response(&lp, -100.0, 1500).unwrap();
+    let s = paper_loop(1.25 * k)
+        .sampled_step_response(&lp, -100.0, 1500)
+        .unwrap();
     let late = s.f_n[1400..].iter().fold(0.0f64, |a, v| a.max(v.abs()));
     assert!(late > 1e3, "beyond the bound the step grows: {late}");
 }

@@ -185,7 +185,7 @@ impl SimConfig {
             return Err(ConfigError::new(
                 "torque_delay_s",
                 format!(
-                    "must be from 0 to {max_s} s ({} cycles), got {}; it is a study option                      (0 for none)",
+                    "must be from 0 to {max_s} s ({} cycles), got {}; it is a study option (0 for none)",
                     super::delay::MAX_DELAY_CYCLES,
                     self.torque_delay_s
                 ),
@@ -210,7 +210,7 @@ impl SimConfig {
             return Err(ConfigError::new(
                 "torque_delay_s",
                 format!(
-                    "with torque_delay_cycles = {} the delay comes to {whole} whole cycles,                      beyond the {} the plant offers: lower one of them",
+                    "with torque_delay_cycles = {} the delay comes to {whole} whole cycles, beyond the {} the plant offers: lower one of them",
                     self.torque_delay_cycles,
                     super::delay::MAX_DELAY_CYCLES
                 ),
@@ -370,8 +370,13 @@ mod tests {
         assert_eq!(c.validate().unwrap_err().key, "torque_delay_s");
         c.torque_delay_s = 15.5e-3;
         c.torque_delay_cycles = 1;
+        c.validate().unwrap(); // 16 whole cycles and a half: the ring holds 16
+        c.torque_delay_cycles = 2;
         let err = c.validate().unwrap_err();
-        assert!(err.problem.contains("16 whole cycles"), "{err}");
+        assert!(
+            err.problem.contains("17 whole cycles, beyond the 16"),
+            "{err}"
+        );
     }
 
     #[test]

@@ -71,10 +71,7 @@ impl Sim {
             steps: 0,
             diverged: false,
             load_n: TaskVec::<2>::new(config.load_n[0], config.load_n[1]),
-            torque_delay: DelayLine::new(
-                config.torque_delay_resolved().0,
-                JointVec::<2>::zeros(),
-            ),
+            torque_delay: DelayLine::new(config.torque_delay_resolved().0, JointVec::<2>::zeros()),
             sensor_delay: DelayLine::new(config.sensor_delay_cycles, TaskVec::<2>::zeros()),
             delay_switch: config.torque_delay_resolved().1,
             from_brakes: true,
@@ -710,6 +707,72 @@ mod tests {
             };
             assert_eq!(*got, want, "reading {i}");
         }
+    }
+
+    /// A torque arriving 5 of 10 substeps into the period: the plant integrates the first
+    /// half with the torque held before and the second with the new one, which is what a
+    /// plant of half the period gives stepped once with each (an independent construction);
+    /// the same as `torque_delay_s` = half a period; and not what the whole-period hold gives.
+    #[test]
+    fn a_torque_arriving_within_the_period_acts_from_its_substep() {
+        let (tau0, tau1) = (
+            JointVec::<2>::new(620.0, 140.0),
+            JointVec::<2>::new(300.0, 40.0),
+        );
+        let start = |cfg: SimConfig| {
+            let mut s = Sim::new(&cfg).unwrap();
+            let q = q_at(&s, 2.1, -0.001);
+            s.reset_to(&q, &JointVec::<2>::zeros());
+            s
+        };
+        let mut arriving = start(SimConfig::paper());
+        let mut halves = start(SimConfig {
+            period_s: 0.5e-3,
+            substeps: 5,
+            ..SimConfig::paper()
+        });
+        let mut delayed = start(SimConfig {
+            torque_delay_s: 0.5e-3,
+            ..SimConfig::paper()
+        });
+        let mut whole = start(SimConfig::paper());
+        arriving.step(&tau0);
+        halves.step(&tau0);
+        halves.step(&tau0);
+        delayed.step(&tau0);
+        whole.step(&tau0);
+        arriving.step_arriving(&tau1, 5);
+        halves.step(&tau0);
+        halves.step(&tau1);
+        delayed.step(&tau1);
+        whole.step(&tau1);
+        let d = (arriving.q_rad() - halves.q_rad()).norm()
+            + (arriving.qd_rad_s() - halves.qd_rad_s()).norm();
+        assert!(d < 1e-12, "arrival vs the two half periods: {d:e}");
+        assert_eq!(arriving.q_rad(), delayed.q_rad());
+        assert_eq!(arriving.qd_rad_s(), delayed.qd_rad_s());
+        assert_eq!(arriving.applied_torque_nm(), tau1);
+        let apart = (arriving.qd_rad_s() - whole.qd_rad_s()).norm();
+        assert!(apart > 1e-4, "the whole-period hold differs: {apart:e}");
+        // Arrival 0 is the zero-order hold bit for bit; past the period, the old torque acts
+        // throughout.
+        let mut a = start(SimConfig::paper());
+        let mut b = start(SimConfig::paper());
+        a.step(&tau0);
+        b.step(&tau0);
+        a.step_arriving(&tau1, 0);
+        b.step(&tau1);
+        assert_eq!((a.q_rad(), a.qd_rad_s()), (b.q_rad(), b.qd_rad_s()));
+        let mut late = start(SimConfig::paper());
+        let mut old = start(SimConfig::paper());
+        late.step(&tau0);
+        old.step(&tau0);
+        late.step_arriving(&tau1, 99);
+        old.step(&tau0);
+        assert_eq!(
+            (late.q_rad(), late.qd_rad_s()),
+            (old.q_rad(), old.qd_rad_s())
+        );
     }
 
     #[test]

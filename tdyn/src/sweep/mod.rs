@@ -367,9 +367,7 @@ pub fn run(args: &SweepArgs, stop: Arc<AtomicBool>) -> Result<SweepOutcome> {
             });
         }
         let mut last = Instant::now();
-        while done.load(Ordering::Relaxed) < n
-            && !stop.load(Ordering::Relaxed)
-        {
+        while done.load(Ordering::Relaxed) < n && !stop.load(Ordering::Relaxed) {
             std::thread::sleep(Duration::from_millis(2));
             if !args.quiet && last.elapsed() > Duration::from_millis(250) {
                 eprint!(

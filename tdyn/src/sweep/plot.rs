@@ -127,18 +127,16 @@ fn line_plots(t: &Table, k: usize, path: &Path) -> PlotResult {
         .collect();
     analysis_bounds.sort_by(f64::total_cmp);
     analysis_bounds.dedup_by(|a, b| (*a / *b - 1.0).abs() < 1e-6);
-    let turns = pts
-        .windows(2)
-        .filter_map(|w| {
-            let (a, b) = (w[0].1.prediction?, w[1].1.prediction?);
-            (a.stable != b.stable).then(|| {
-                if log_x {
-                    (w[0].0 * w[1].0).sqrt()
-                } else {
-                    0.5 * (w[0].0 + w[1].0)
-                }
-            })
-        });
+    let turns = pts.windows(2).filter_map(|w| {
+        let (a, b) = (w[0].1.prediction?, w[1].1.prediction?);
+        (a.stable != b.stable).then(|| {
+            if log_x {
+                (w[0].0 * w[1].0).sqrt()
+            } else {
+                0.5 * (w[0].0 + w[1].0)
+            }
+        })
+    });
     let bounds: Vec<f64> = if stiffness_key && !analysis_bounds.is_empty() {
         analysis_bounds
     } else {
@@ -409,7 +407,10 @@ where
     let steps = 128;
     chart.draw_series((0..steps).map(|k| {
         let (s0, s1) = (k as f64 / steps as f64, (k + 1) as f64 / steps as f64);
-        let (y0, y1) = (10f64.powf(lo + s0 * (hi - lo)), 10f64.powf(lo + s1 * (hi - lo)));
+        let (y0, y1) = (
+            10f64.powf(lo + s0 * (hi - lo)),
+            10f64.powf(lo + s1 * (hi - lo)),
+        );
         Rectangle::new([(0.0, y0), (1.0, y1)], viridis(0.5 * (s0 + s1)).filled())
     }))?;
     Ok(())
@@ -429,7 +430,11 @@ fn viridis(s: f64) -> RGBColor {
         (110, 206, 88),
         (253, 231, 37),
     ];
-    let x = if s.is_finite() { s.clamp(0.0, 1.0) } else { 0.0 } * (STOPS.len() - 1) as f64;
+    let x = if s.is_finite() {
+        s.clamp(0.0, 1.0)
+    } else {
+        0.0
+    } * (STOPS.len() - 1) as f64;
     let i = (x.floor() as usize).min(STOPS.len() - 2);
     let f = x - i as f64;
     let mix = |a: u8, b: u8| (f64::from(a) + f * (f64::from(b) - f64::from(a))).round() as u8;
@@ -487,7 +492,9 @@ mod tests {
         assert_eq!(viridis(-3.0), viridis(0.0));
         assert_eq!(viridis(f64::NAN), viridis(0.0));
         // Lightness rises monotonically (perceptual order).
-        let lum = |c: RGBColor| 0.2126 * f64::from(c.0) + 0.7152 * f64::from(c.1) + 0.0722 * f64::from(c.2);
+        let lum = |c: RGBColor| {
+            0.2126 * f64::from(c.0) + 0.7152 * f64::from(c.1) + 0.0722 * f64::from(c.2)
+        };
         let mut last = -1.0;
         for k in 0..=20 {
             let l = lum(viridis(k as f64 / 20.0));

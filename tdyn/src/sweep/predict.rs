@@ -42,11 +42,7 @@ pub fn predict(ctrl: &Validated, plant: &ValidatedPlant) -> Result<Option<Predic
 /// plus, on a real-time clock, what `torque_timing` makes of the end-to-end latency measured
 /// (`arrival`: the latency rounded up to the substep; `next_tick`: one cycle; `period`:
 /// none). `None` for a plant other than the planar arm.
-pub fn run_delay_cycles(
-    plant: &ValidatedPlant,
-    clock: Clock,
-    end_to_end_ns: u64,
-) -> Option<f64> {
+pub fn run_delay_cycles(plant: &ValidatedPlant, clock: Clock, end_to_end_ns: u64) -> Option<f64> {
     let sim = plant.planar()?;
     let study = sim.torque_delay_cycles_resolved();
     let timing = match (clock, plant.raw.torque_timing) {
