@@ -179,10 +179,11 @@ fn lockstep_with_torque_delay_settles_below_and_diverges_above_the_predicted_bou
     }
 }
 
-/// Without delay the prediction matches lockstep too: the first loss of stability is the
-/// thin band just below a contact phase of pi per sample, where the force error grows slowly
-/// instead of settling; below it and in the stable range above it (the stiffnesses of issue
-/// 7's sweep, up to 1e9 N/m) the runs settle; inside the band around 2 pi they diverge.
+/// Without delay: the first loss of stability is the thin band just below a contact phase of
+/// pi per sample, where the force error grows slowly instead of settling; below it the runs
+/// settle as predicted; above it the analysis reports unstable (the first bound, issue 20)
+/// while the runs in the stable windows (up to 1e9 N/m) settle and those inside the band
+/// around 2 pi diverge.
 #[test]
 fn lockstep_without_delay_matches_the_prediction_bands_included() {
     let sb = Sandbox::new("stability_no_delay");
@@ -197,21 +198,30 @@ fn lockstep_without_delay_matches_the_prediction_bands_included() {
         bound > 0.97 * k_pi && bound < k_pi,
         "bound {bound:.4e} just below phase pi ({k_pi:.4e})"
     );
-    // (stiffness, duration, predicted stable)
+    // (stiffness, duration, predicted stable, the run settles). Beyond the first bound the
+    // analysis reports unstable even in the stable windows between the bands (issue 20: such
+    // a window is no operating point, an impact sweeps the loop through the band), though a
+    // lockstep run that starts there settles: the verdict is conservative there, on purpose.
     let band_pi = 0.5 * (bound + k_pi);
     let band_2pi = 4.0 * k_pi * 0.995;
     let cases = [
-        ("0.8x", bound * 0.8, 1.0, true),
-        ("pi-band", band_pi, 4.0, false),
-        ("1.25x", bound * 1.25, 1.0, true),
-        ("2pi-band", band_2pi, 1.0, false),
-        ("1e9", 1e9, 1.0, true),
+        ("0.8x", bound * 0.8, 1.0, true, true),
+        ("pi-band", band_pi, 4.0, false, false),
+        ("1.25x", bound * 1.25, 1.0, false, true),
+        ("2pi-band", band_2pi, 1.0, false, false),
+        ("1e9", 1e9, 1.0, false, true),
     ];
-    for (tag, ke, duration, want_stable) in cases {
+    for (tag, ke, duration, predicted, settles) in cases {
         let path = sb.write(&format!("{tag}.toml"), &scenario(ke, 0, duration));
         let (code, v) = analyze(&sb, &path);
-        assert_eq!(z_axis(&v).0, want_stable, "{tag}: the verdict at {ke:.4e}");
-        assert_eq!(code, if want_stable { 0 } else { 3 }, "{tag}: exit code");
+        assert_eq!(z_axis(&v).0, predicted, "{tag}: the verdict at {ke:.4e}");
+        assert_eq!(code, if predicted { 0 } else { 3 }, "{tag}: exit code");
+        assert_eq!(
+            v["axes"]["z"]["beyond_first_bound"].as_bool(),
+            Some(ke > bound),
+            "{tag}"
+        );
+        let want_stable = settles;
         let csv = run(&sb, &path, tag);
         let end = duration;
         let late = force_error(&csv, end - 0.3, end);
