@@ -6,10 +6,12 @@
 //! drops rows (counted) instead of stalling the loop, and a bad `--record` path fails at start,
 //! not after the task. `tdyn run` turns a record into `run.csv` and `summary.json`.
 //!
-//! File format: 8 magic bytes `TDYNREC2`, the [`RecordHeader`] (bincode), then items, each a
+//! File format: 8 magic bytes `TDYNREC3`, the [`RecordHeader`] (bincode), then items, each a
 //! tag byte and its bincode body: [`RecordRow`]s (tag 1) and, last, the [`LoopSummary`]
 //! (tag 2). A record without the summary is from a controller that died mid-run; it still
-//! reads, with [`RunRecord::complete`] false.
+//! reads, with [`RunRecord::complete`] false. The writer flushes after every batch (every
+//! 20 ms), so a controller killed by SIGKILL leaves its rows up to at most that before; every
+//! other end (the task, a signal, a lost plant, an error) writes the summary.
 
 use std::io::{BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
@@ -93,6 +95,19 @@ pub struct LoopSummary {
     pub plant_restarts: u64,
     /// Publishes and waits that failed.
     pub bus_errors: u64,
+    /// Cycles that ran on the joint state of the cycle before (`REPEATED_STATE` rows).
+    pub repeated_cycles: u64,
+    /// Largest lead of task time over the plant's seq [periods] (state clocking: a cycle
+    /// without a new state moves task time on one period).
+    pub lead_cycles: u64,
+    /// Cycles whose force set-point would have pulled on a one-sided contact, clamped to zero.
+    pub pull_clamps: u64,
+    /// Times contact was lost while a force was commanded (a contact supervisor's count).
+    pub contact_losses: u64,
+    /// How the loop ended: `task_done`, `stopped` (SIGINT, SIGTERM or SIGHUP),
+    /// `plant_lost` (no state for `controller.watchdog.plant_lost_s`) or `bound_elsewhere`
+    /// (the plant obeys another controller).
+    pub end: String,
     /// The task ran to its end, ended in run mode, and spent at most
     /// `controller.watchdog.max_safe_share` of its cycles in safe mode.
     pub completed_in_run: bool,
@@ -178,7 +193,7 @@ pub enum RecordError {
 }
 
 /// Magic bytes and version at the head of a record file.
-const MAGIC: &[u8; 8] = b"TDYNREC2";
+const MAGIC: &[u8; 8] = b"TDYNREC3";
 const TAG_ROW: u8 = 1;
 const TAG_SUMMARY: u8 = 2;
 
@@ -265,9 +280,16 @@ impl RecordWriter {
             .spawn(move || -> Result<BufWriter<std::fs::File>, String> {
                 loop {
                     let finished = done.load(std::sync::atomic::Ordering::Acquire);
+                    let mut wrote = false;
                     while let Ok(row) = consumer.pop() {
                         out.write_all(&[TAG_ROW]).map_err(|e| e.to_string())?;
                         encode(&mut out, &row)?;
+                        wrote = true;
+                    }
+                    // Whole rows reach the file every batch: a killed controller leaves
+                    // them (a row cut by the kill is dropped by the reader).
+                    if wrote {
+                        out.flush().map_err(|e| e.to_string())?;
                     }
                     if finished {
                         return Ok(out);
@@ -322,6 +344,19 @@ impl RecordWriter {
             path: p.clone(),
             source,
         })
+    }
+}
+
+impl Drop for RecordWriter {
+    /// A writer dropped without [`RecordWriter::finish`] (an error path, a panic) still
+    /// drains its ring into the file: the rows survive, without the summary.
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Release);
+        if let Some(t) = self.thread.take()
+            && let Ok(Ok(mut out)) = t.join()
+        {
+            let _ = out.flush();
+        }
     }
 }
 

@@ -239,8 +239,20 @@ mod tests {
 
     #[test]
     fn stop_reports_the_exit_status_and_kills_a_child_that_ignores_the_signal() {
-        let mut polite =
-            ChildGuard::spawn(Command::new("sleep").arg("30"), "sleep", false).unwrap();
+        // A suite started in the background by a non-interactive shell (`cargo test &` in a
+        // script) hands its children SIGINT (and SIGQUIT) as ignored, and exec keeps an
+        // ignored signal ignored: give the polite child the default action back.
+        let mut polite_cmd = Command::new("sleep");
+        polite_cmd.arg("30");
+        // SAFETY: signal(2) is async-signal-safe; it only resets dispositions before exec.
+        unsafe {
+            polite_cmd.pre_exec(|| {
+                libc::signal(libc::SIGINT, libc::SIG_DFL);
+                libc::signal(libc::SIGQUIT, libc::SIG_DFL);
+                Ok(())
+            });
+        }
+        let mut polite = ChildGuard::spawn(&mut polite_cmd, "sleep", false).unwrap();
         let s = polite.stop(libc::SIGINT, Duration::from_secs(10));
         assert!(!s.killed);
         use std::os::unix::process::ExitStatusExt;

@@ -164,7 +164,7 @@ impl Bus {
                 )
             )
         };
-        match open() {
+        let factory = match open() {
             Err(e) if half_created(&e) => {
                 self.remove_half_created(&name, &service, MessagingPattern::PublishSubscribe);
                 open()
@@ -173,8 +173,41 @@ impl Bus {
         }
         .map_err(|e| BusError::Service {
             reason: explain_pubsub::<T>(&e, &self.cfg),
-            service,
-        })
+            service: service.clone(),
+        })?;
+        // iceoryx2 only checks that an existing service meets our minimums: a service another
+        // process created first with room for a second publisher (or other buffers) opens
+        // without complaint. Read its settings back and refuse anything but the contract.
+        let sc = factory.static_config();
+        check_settings(
+            &service,
+            &[
+                ("max_publishers", sc.max_publishers(), qos::MAX_PUBLISHERS),
+                (
+                    "max_subscribers",
+                    sc.max_subscribers(),
+                    qos::MAX_SUBSCRIBERS,
+                ),
+                ("max_nodes", sc.max_nodes(), qos::MAX_NODES),
+                ("history_size", sc.history_size(), qos::HISTORY_SIZE),
+                (
+                    "subscriber_max_buffer_size",
+                    sc.subscriber_max_buffer_size(),
+                    T::MAX_BUFFER,
+                ),
+                (
+                    "subscriber_max_borrowed_samples",
+                    sc.subscriber_max_borrowed_samples(),
+                    qos::SUBSCRIBER_MAX_BORROWED_SAMPLES,
+                ),
+                (
+                    "enable_safe_overflow",
+                    usize::from(sc.has_safe_overflow()),
+                    usize::from(qos::SAFE_OVERFLOW),
+                ),
+            ],
+        )?;
+        Ok(factory)
     }
 
     /// A process that died while creating a service (killed in its first milliseconds) leaves
@@ -212,7 +245,7 @@ impl Bus {
                 )
             )
         };
-        match open() {
+        let factory = match open() {
             Err(e) if half_created(&e) => {
                 self.remove_half_created(&name, &service, MessagingPattern::Event);
                 open()
@@ -221,8 +254,53 @@ impl Bus {
         }
         .map_err(|e| BusError::Service {
             reason: explain_event(&e, &self.cfg, &service),
-            service,
-        })
+            service: service.clone(),
+        })?;
+        let sc = factory.static_config();
+        // "none" reads as usize::MAX in the comparison below.
+        let none = |v: Option<usize>| v.unwrap_or(usize::MAX);
+        check_settings(
+            &format!("{service} (event)"),
+            &[
+                (
+                    "max_notifiers",
+                    sc.max_notifiers(),
+                    qos::EVENT_MAX_NOTIFIERS,
+                ),
+                (
+                    "max_listeners",
+                    sc.max_listeners(),
+                    qos::EVENT_MAX_LISTENERS,
+                ),
+                ("max_nodes", sc.max_nodes(), qos::EVENT_MAX_NODES),
+                (
+                    "event_id_max_value",
+                    sc.event_id_max_value(),
+                    qos::EVENT_ID_MAX_VALUE,
+                ),
+                (
+                    "deadline",
+                    none(sc.deadline().map(|d| d.as_nanos() as usize)),
+                    usize::MAX,
+                ),
+                (
+                    "notifier_created_event",
+                    none(sc.notifier_created_event().map(|e| e.as_value())),
+                    usize::MAX,
+                ),
+                (
+                    "notifier_dropped_event",
+                    none(sc.notifier_dropped_event().map(|e| e.as_value())),
+                    usize::MAX,
+                ),
+                (
+                    "notifier_dead_event",
+                    none(sc.notifier_dead_event().map(|e| e.as_value())),
+                    usize::MAX,
+                ),
+            ],
+        )?;
+        Ok(factory)
     }
 
     /// A publisher of topic `T`; it also raises the topic's event when `T::NOTIFY`.
@@ -299,6 +377,34 @@ impl Bus {
     }
 }
 
+/// Refuses a service whose settings (name, found, contract) differ from the contract, naming
+/// the first setting that differs and both values.
+fn check_settings(service: &str, settings: &[(&str, usize, usize)]) -> Result<(), BusError> {
+    let show = |v: usize| {
+        if v == usize::MAX {
+            "none".to_string()
+        } else {
+            v.to_string()
+        }
+    };
+    match settings.iter().find(|(_, found, want)| found != want) {
+        None => Ok(()),
+        Some((name, found, want)) => Err(BusError::Service {
+            service: service.to_string(),
+            reason: format!(
+                "the service exists with {name} = {}, the protocol requires {} (protocol/PROTOCOL.md, section 2){}: another process created it first with other settings; stop it, or let tdyn create the service",
+                show(*found),
+                show(*want),
+                if *name == "max_publishers" && found > want {
+                    ", so a second publisher could send on it"
+                } else {
+                    ""
+                }
+            ),
+        }),
+    }
+}
+
 /// The uid owning `root` or its `nodes/` folder when that is not this process's effective
 /// uid and this process cannot write there: another user runs this robot.
 fn foreign_owner(root: &str) -> Option<u32> {
@@ -352,6 +458,10 @@ pub mod qos {
     pub const EVENT_MAX_LISTENERS: usize = 8;
     /// Event: processes (nodes) per event service.
     pub const EVENT_MAX_NODES: usize = 16;
+    /// Event: the largest event id (iceoryx2's default).
+    pub const EVENT_ID_MAX_VALUE: usize = 255;
+    /// Publish-subscribe: samples a subscriber may borrow at once (iceoryx2's default).
+    pub const SUBSCRIBER_MAX_BORROWED_SAMPLES: usize = 2;
 }
 
 /// What a publish-subscribe service says about itself: its static configuration, fixed by

@@ -58,6 +58,9 @@ pub mod command_flags {
     /// The rate limit started again from the torque the plant reports it applied (a
     /// resumption: start, stall, recovery from safe mode).
     pub const RESEEDED: u32 = 1 << 6;
+    /// The cycle ran on the same joint state as the cycle before (no new state was accepted
+    /// for its release): a repeated row of the record, at a later task time.
+    pub const REPEATED_STATE: u32 = 1 << 7;
 }
 
 /// Mode of the controller, carried in every torque command and status sample.

@@ -22,7 +22,6 @@ use tdyn_controller::{RecordRow, RunRecord, Validated};
 use tdyn_model::{Arm, Joints, UrdfArm};
 use tdyn_plant_sim::config::{PlantKind, ValidatedPlant};
 use tdyn_plant_sim::physics::{EnvironmentConfig, PlaneConfig};
-use tdyn_protocol::ControllerMode;
 
 use crate::report::{
     Phases, PhysicsFigures, ProfileView, TrackRow, max_of, phases_on_axis, surface_figures,
@@ -686,12 +685,7 @@ pub fn write_csv(ctx: &ArmContext, record: &RunRecord, path: &Path) -> std::io::
         for v in r.q_rad[..ctx.dof].iter().chain(&r.qd_rad_s[..ctx.dof]) {
             write!(out, ",{v:.9}")?;
         }
-        writeln!(
-            out,
-            ",{},{}",
-            ControllerMode::from_wire(u32::from(r.mode)).name(),
-            r.state_seq
-        )?;
+        writeln!(out, ",{},{}", crate::report::mode_cell(r), r.state_seq)?;
     }
     out.flush()
 }

@@ -11,8 +11,8 @@
 //!
 //! Exit codes: 0 done; 1 a failure of tdyn itself or of something it runs; 2 bad input (a
 //! flag, a scenario, an output folder); `tdyn run` passes the controller's 3 (no plant),
-//! 4 (bus or peer error) and 5 (the run ended in safe mode) through; 130 stopped by ctrl-c
-//! before there was a result.
+//! 4 (bus or peer error) and 5 (the run ended in safe mode) through, and exits 6 for a run out
+//! of its `[task.spec]`; 130 stopped by ctrl-c before there was a result.
 
 mod analyze;
 mod arm_report;
@@ -49,7 +49,7 @@ enum Cmd {
     /// print the result table and write run.csv, summary.json, force.png, trajectory.png
     /// (an arm's run also orientation.png, null_space.png).
     /// Exit codes: 0 done, 2 bad input, 3 no plant, 4 bus or peer error, 5 the run ended in
-    /// safe mode, 1 anything else.
+    /// safe mode, 6 out of the scenario's [task.spec], 1 anything else.
     Run(run::RunArgs),
     /// Analyse every axis of a controller config against an environment (paper Secs. 3-4):
     /// free and contact roots, the sampled loop as it runs (effective mass, the timing's

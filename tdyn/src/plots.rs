@@ -84,8 +84,53 @@ where
     Ok(())
 }
 
+/// Task-time spans a force picture shades: safe mode (orange) and lost contact (grey).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Shading {
+    /// Spans in safe mode [s].
+    pub safe: Vec<[f64; 2]>,
+    /// Spans without contact while a contact force was commanded [s].
+    pub lost_contact: Vec<[f64; 2]>,
+}
+
+/// Shades `sh`'s spans over the full height `lo..hi` of `chart`, each kind with a legend entry.
+fn shade<'a, DB>(
+    chart: &mut ChartContext<
+        'a,
+        DB,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+    >,
+    sh: &Shading,
+    lo: f64,
+    hi: f64,
+) -> PlotResult
+where
+    DB: DrawingBackend + 'a,
+    DB::ErrorType: 'static,
+{
+    let safe = RGBColor(255, 165, 0).mix(0.25);
+    let lost = RGBColor(120, 120, 120).mix(0.25);
+    for (spans, color, label) in [
+        (&sh.safe, safe, "safe mode"),
+        (&sh.lost_contact, lost, "lost contact"),
+    ] {
+        if spans.is_empty() {
+            continue;
+        }
+        chart
+            .draw_series(spans.iter().map(move |s| {
+                // A one-row span still shows: at least a millisecond wide.
+                let end = s[1].max(s[0] + 1e-3);
+                Rectangle::new([(s[0], lo), (end, hi)], color.filled())
+            }))?
+            .label(label)
+            .legend(move |(x, y)| Rectangle::new([(x, y - 6), (x + 20, y + 6)], color.filled()));
+    }
+    Ok(())
+}
+
 /// `force.png`: f_z and f_d_z over time.
-pub fn force_plot(rec: &RunRecord, path: &Path) -> PlotResult {
+pub fn force_plot(rec: &RunRecord, sh: &Shading, path: &Path) -> PlotResult {
     register_font();
     let root = BitMapBackend::new(path, (1200, 700)).into_drawing_area();
     root.fill(&WHITE)?;
@@ -107,6 +152,7 @@ pub fn force_plot(rec: &RunRecord, path: &Path) -> PlotResult {
         .label_style(("sans-serif", 18))
         .axis_desc_style(("sans-serif", 20))
         .draw()?;
+    shade(&mut chart, sh, lo, hi)?;
     line(
         &mut chart,
         rec.rows.iter().map(|r| (r.t_s, r.f_d_n[1])),
@@ -209,11 +255,12 @@ fn series_plot(
     series: &[Series],
     pad: (f64, f64),
     legend_at: SeriesLabelPosition,
+    shading: Option<&Shading>,
 ) -> PlotResult {
     register_font();
     let root = BitMapBackend::new(path, (1200, 700)).into_drawing_area();
     root.fill(&WHITE)?;
-    panel(&root, labels, series, pad, legend_at)?;
+    panel(&root, labels, series, pad, legend_at, shading)?;
     root.present()?;
     Ok(())
 }
@@ -225,6 +272,7 @@ fn panel<DB>(
     series: &[Series],
     pad: (f64, f64),
     legend_at: SeriesLabelPosition,
+    shading: Option<&Shading>,
 ) -> PlotResult
 where
     DB: DrawingBackend,
@@ -247,6 +295,9 @@ where
         .label_style(("sans-serif", 18))
         .axis_desc_style(("sans-serif", 20))
         .draw()?;
+    if let Some(sh) = shading {
+        shade(&mut chart, sh, y_lo, y_hi)?;
+    }
     for s in series {
         line(
             &mut chart,
@@ -261,7 +312,7 @@ where
 }
 
 /// An arm's `force.png`: the normal axis's sensed and desired force over time.
-fn arm_force_plot(tr: &ArmTrack, scenario: &str, path: &Path) -> PlotResult {
+fn arm_force_plot(tr: &ArmTrack, scenario: &str, sh: &Shading, path: &Path) -> PlotResult {
     let axis = tr.normal_axis.as_deref().unwrap_or("-");
     let t = &tr.t_s;
     series_plot(
@@ -287,6 +338,7 @@ fn arm_force_plot(tr: &ArmTrack, scenario: &str, path: &Path) -> PlotResult {
         ],
         (0.0, 0.05),
         SeriesLabelPosition::LowerRight,
+        Some(sh),
     )
 }
 
@@ -345,6 +397,7 @@ fn arm_path_plot(tr: &ArmTrack, scenario: &str, path: &Path) -> PlotResult {
         &series,
         (0.03, 0.08),
         SeriesLabelPosition::UpperLeft,
+        None,
     )
 }
 
@@ -369,6 +422,7 @@ fn orientation_plot(t_s: &[f64], err_rad: &[f64], scenario: &str, path: &Path) -
         }],
         (0.0, 0.05),
         SeriesLabelPosition::UpperRight,
+        None,
     )
 }
 
@@ -400,6 +454,7 @@ fn null_space_plot(tr: &ArmTrack, scenario: &str, path: &Path) -> PlotResult {
         }],
         (0.0, 0.05),
         SeriesLabelPosition::UpperLeft,
+        None,
     )?;
     panel(
         &halves[1],
@@ -416,6 +471,7 @@ fn null_space_plot(tr: &ArmTrack, scenario: &str, path: &Path) -> PlotResult {
         }],
         (0.0, 0.05),
         SeriesLabelPosition::UpperLeft,
+        None,
     )?;
     root.present()?;
     Ok(())
@@ -423,7 +479,12 @@ fn null_space_plot(tr: &ArmTrack, scenario: &str, path: &Path) -> PlotResult {
 
 /// Draws a run's pictures into `dir` and returns the names of those written; one that
 /// cannot be drawn is skipped with a warning (the run's data is in run.csv either way).
-pub fn pictures(kind: &RunKind, rec: &RunRecord, dir: &Path) -> Vec<&'static str> {
+pub fn pictures(
+    kind: &RunKind,
+    rec: &RunRecord,
+    sh: &Shading,
+    dir: &Path,
+) -> Vec<&'static str> {
     let mut written = Vec::new();
     let mut draw = |name: &'static str, r: PlotResult| match r {
         Ok(()) => written.push(name),
@@ -431,7 +492,7 @@ pub fn pictures(kind: &RunKind, rec: &RunRecord, dir: &Path) -> Vec<&'static str
     };
     match kind {
         RunKind::Paper { env, .. } => {
-            draw("force.png", force_plot(rec, &dir.join("force.png")));
+            draw("force.png", force_plot(rec, sh, &dir.join("force.png")));
             draw(
                 "trajectory.png",
                 trajectory_plot(rec, env, &dir.join("trajectory.png")),
@@ -443,7 +504,7 @@ pub fn pictures(kind: &RunKind, rec: &RunRecord, dir: &Path) -> Vec<&'static str
             if tr.normal_axis.is_some() {
                 draw(
                     "force.png",
-                    arm_force_plot(&tr, name, &dir.join("force.png")),
+                    arm_force_plot(&tr, name, sh, &dir.join("force.png")),
                 );
             }
             draw(

@@ -7,7 +7,7 @@ use std::path::Path;
 
 use serde::Serialize;
 use tdyn_controller::config::ArmSpec;
-use tdyn_controller::core::task::Task;
+use tdyn_controller::core::task::{Task, TaskSpec};
 use tdyn_controller::{LoopSummary, RunRecord, Validated};
 use tdyn_plant_sim::bridge::PlantSummary;
 use tdyn_plant_sim::config::ValidatedPlant;
@@ -45,11 +45,238 @@ pub fn write_csv(record: &RunRecord, env: &EnvironmentConfig, path: &Path) -> st
             r.qd_rad_s[1],
             surface_height(env, r.x_m[0]).unwrap_or(f64::NAN),
             r.h_out[1],
-            ControllerMode::from_wire(u32::from(r.mode)).name(),
+            mode_cell(r),
             r.state_seq
         )?;
     }
     out.flush()
+}
+
+/// Spans `[start, end]` of task time [s] over which `pred` holds for consecutive rows.
+pub fn spans(
+    rows: &[tdyn_controller::RecordRow],
+    pred: impl Fn(&tdyn_controller::RecordRow) -> bool,
+) -> Vec<[f64; 2]> {
+    let mut out: Vec<[f64; 2]> = Vec::new();
+    let mut open: Option<f64> = None;
+    let mut last_t = 0.0;
+    for r in rows {
+        match (pred(r), open) {
+            (true, None) => open = Some(r.t_s),
+            (false, Some(t0)) => {
+                out.push([t0, r.t_s]);
+                open = None;
+            }
+            _ => {}
+        }
+        last_t = r.t_s;
+    }
+    if let Some(t0) = open {
+        out.push([t0, last_t]);
+    }
+    out
+}
+
+/// The spans of safe mode (rows whose mode is `safe`).
+pub fn safe_spans(record: &RunRecord) -> Vec<[f64; 2]> {
+    spans(&record.rows, |r| r.mode == ControllerMode::Safe as u8)
+}
+
+/// The task's force channel: the task axis with the largest force the task commands, if it
+/// exceeds 1 N (or N m), with that force's size.
+fn force_channel(task: &Task, rows: &[tdyn_controller::RecordRow]) -> Option<(usize, f64)> {
+    (0..task.axes())
+        .map(|k| {
+            (
+                k,
+                rows.iter()
+                    .map(|r| task.at(r.t_s).f_n[k].abs())
+                    .fold(0.0, f64::max),
+            )
+        })
+        .filter(|(_, f)| *f > 1.0)
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+}
+
+/// Whether row `r` pushes on channel `k` with at least 5 % of the force the task commands
+/// there (`fd`; a contact's force has the commanded one's sign).
+fn pushing(r: &tdyn_controller::RecordRow, k: usize, fd: f64) -> bool {
+    r.f_n[k] * fd.signum() >= 0.05 * fd.abs()
+}
+
+/// The spans, after the first contact, in which the task commanded at least half its largest
+/// contact force but the tool pushed with less than 5 % of it: it had lost contact. Judged
+/// against the task's own set-point, not the one a contact supervisor made of it (which is
+/// zero while it approaches or after it gave up).
+pub fn lost_contact_spans(record: &RunRecord, task: &Task) -> Vec<[f64; 2]> {
+    let Some((k, f_max)) = force_channel(task, &record.rows) else {
+        return Vec::new();
+    };
+    let commanded = |r: &tdyn_controller::RecordRow| {
+        let fd = task.at(r.t_s).f_n[k];
+        (fd.abs() >= 0.5 * f_max).then_some(fd)
+    };
+    let Some(first) = record
+        .rows
+        .iter()
+        .position(|r| commanded(r).is_some_and(|fd| pushing(r, k, fd)))
+    else {
+        return Vec::new();
+    };
+    spans(&record.rows[first..], |r| {
+        commanded(r).is_some_and(|fd| !pushing(r, k, fd))
+    })
+}
+
+/// Whether the tool ever pushed with 5 % of the task's contact force while it was commanded.
+fn contact_seen(record: &RunRecord, task: &Task) -> bool {
+    force_channel(task, &record.rows).is_some_and(|(k, f_max)| {
+        record.rows.iter().any(|r| {
+            let fd = task.at(r.t_s).f_n[k];
+            fd.abs() >= 0.5 * f_max && pushing(r, k, fd)
+        })
+    })
+}
+
+/// One criterion of `[task.spec]`, judged.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Criterion {
+    /// The key of `[task.spec]`.
+    pub key: String,
+    /// Its limit.
+    pub limit: f64,
+    /// What the run measured (`None`: it could not be measured, e.g. no contact).
+    pub value: Option<f64>,
+    /// `value <= limit`.
+    pub pass: bool,
+    /// Why it failed, or what it measured over.
+    pub note: String,
+}
+
+/// The verdict of a run against its `[task.spec]`.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Verdict {
+    /// Every criterion passed.
+    pub in_spec: bool,
+    /// One per key of `[task.spec]`.
+    pub criteria: Vec<Criterion>,
+}
+
+/// Judges `summary` (and the record it came from) against `spec`.
+pub fn verdict(spec: &TaskSpec, summary: &Summary, record: &RunRecord, task: &Task) -> Verdict {
+    let p = summary.physics.as_ref();
+    let a = summary.arm.as_ref();
+    let settled = |b: Option<f64>, af: Option<f64>| match (b, af) {
+        (Some(x), Some(y)) => Some(x.max(y)),
+        (x, y) => x.or(y),
+    };
+    let rows = record.rows.len().max(1) as f64;
+    let safe_rows = record
+        .rows
+        .iter()
+        .filter(|r| r.mode == ControllerMode::Safe as u8)
+        .count() as f64;
+    let lost = &summary.lost_contact_spans_s;
+    let contact_seen = contact_seen(record, task);
+    let criteria = spec
+        .criteria()
+        .into_iter()
+        .map(|(key, limit)| {
+            let (value, what) = match key {
+                "max_settled_force_error_n" => (
+                    a.map_or_else(
+                        || {
+                            p.and_then(|p| {
+                                settled(p.settled_error_before_n, p.settled_error_after_n)
+                            })
+                        },
+                        |a| settled(a.settled_error_before_n, a.settled_error_after_n),
+                    ),
+                    "no settled contact phase (no contact?)",
+                ),
+                "max_transient_force_error_n" => (
+                    a.map_or_else(
+                        || p.and_then(|p| p.slope_worst_error_n),
+                        |a| a.slide_worst_error_n,
+                    ),
+                    "no slope or slide in contact (no contact?)",
+                ),
+                "max_impact_n" => (
+                    a.map_or_else(
+                        || p.and_then(|p| p.contact_s.map(|_| p.impact_peak_n)),
+                        |a| a.impact_peak_n,
+                    ),
+                    "no contact, so no impact",
+                ),
+                "max_final_position_error_m" => (
+                    a.map_or_else(
+                        || p.map(|p| p.final_position_error_m),
+                        |a| a.final_position_error_m,
+                    ),
+                    "no final position",
+                ),
+                "max_safe_share" => (Some(safe_rows / rows), ""),
+                "max_lost_contact_s" => (
+                    contact_seen.then(|| lost.iter().map(|s| s[1] - s[0]).fold(0.0, f64::max)),
+                    "the tool never pushed with the commanded force",
+                ),
+                _ => (None, "unknown criterion"),
+            };
+            let pass = value.is_some_and(|v| v <= limit);
+            let note = match value {
+                None => format!("not measured: {what}"),
+                Some(v) if v > limit => format!("{v:.4} exceeds the limit {limit}"),
+                Some(_) => String::new(),
+            };
+            Criterion {
+                key: key.to_string(),
+                limit,
+                value,
+                pass,
+                note,
+            }
+        })
+        .collect::<Vec<_>>();
+    Verdict {
+        in_spec: criteria.iter().all(|c| c.pass),
+        criteria,
+    }
+}
+
+/// The spec lines of the result table.
+fn verdict_lines(v: &Verdict, out: &mut String) {
+    out.push_str(&format!(
+        "  spec ([task.spec]): {}
+",
+        if v.in_spec { "in spec" } else { "OUT OF SPEC" }
+    ));
+    for c in &v.criteria {
+        out.push_str(&format!(
+            "    {:<28} <= {:<10} {:>12}  {}{}
+",
+            c.key,
+            c.limit,
+            c.value.map_or("-".to_string(), |v| format!("{v:.4}")),
+            if c.pass { "pass" } else { "FAIL" },
+            if c.note.is_empty() {
+                String::new()
+            } else {
+                format!(" ({})", c.note)
+            }
+        ));
+    }
+}
+
+/// The `mode` cell of a run.csv row: the controller mode, with `+repeat` when the cycle ran
+/// on the joint state of the row before (`REPEATED_STATE`: no new state came for its
+/// release; its `t_s` is still one period or more after the row before).
+pub fn mode_cell(r: &tdyn_controller::RecordRow) -> String {
+    let mode = ControllerMode::from_wire(u32::from(r.mode)).name();
+    if r.flags & tdyn_protocol::command_flags::REPEATED_STATE != 0 {
+        format!("{mode}+repeat")
+    } else {
+        mode.to_string()
+    }
 }
 
 /// Height of the surface under `y`, `None` where there is no surface.
@@ -348,6 +575,21 @@ pub struct Summary {
     pub speed_vs_realtime: f64,
     /// Rows in run.csv.
     pub rows: usize,
+    /// How the run ended: the controller's `task_done`, `stopped`, `plant_lost` or
+    /// `bound_elsewhere`, or `killed_by_signal_<n>` / `exit_<code>` when its record has no
+    /// summary.
+    pub ended: String,
+    /// The controller wrote its summary at the end (false: it was killed, and the outputs
+    /// cover the rows it had recorded).
+    pub record_complete: bool,
+    /// Task-time spans `[start, end]` [s] in safe mode.
+    pub safe_spans_s: Vec<[f64; 2]>,
+    /// Task-time spans [s] after first contact in which the tool had lost contact while a
+    /// contact force was commanded.
+    pub lost_contact_spans_s: Vec<[f64; 2]>,
+    /// The verdict against `[task.spec]` (`None`: the scenario states no spec).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub verdict: Option<Verdict>,
 }
 
 fn us(ns: u64) -> f64 {
@@ -457,6 +699,19 @@ pub fn table(s: &Summary) -> String {
     }
     for w in &c.rt_warnings {
         out.push_str(&format!("  note: {w}\n"));
+    }
+    if !s.safe_spans_s.is_empty() || !s.lost_contact_spans_s.is_empty() {
+        let total = |v: &[[f64; 2]]| v.iter().map(|s| s[1] - s[0]).sum::<f64>();
+        out.push_str(&format!(
+            "  safe mode: {} span(s), {:.3} s; lost contact: {} span(s), {:.3} s\n",
+            s.safe_spans_s.len(),
+            total(&s.safe_spans_s),
+            s.lost_contact_spans_s.len(),
+            total(&s.lost_contact_spans_s)
+        ));
+    }
+    if let Some(v) = &s.verdict {
+        verdict_lines(v, &mut out);
     }
     out
 }

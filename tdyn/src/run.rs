@@ -324,12 +324,10 @@ pub fn run(args: &RunArgs, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
         clean_prefix(&plan.bus);
     }
 
-    let has_result = !exit.plant_failed_first
-        && matches!(
-            exit.controller,
-            ControllerExit::Done | ControllerExit::TaskIncomplete
-        );
-    if !has_result {
+    // Whatever ended the run (the task, a signal, a lost plant, a fault exit, even a killed
+    // controller), the outputs cover every cycle the record holds and say how it ended; only
+    // a run without a single recorded cycle leaves the folder as it was.
+    if exit.plant_failed_first {
         return Err(failure(&exit, "", &plan.out_dir).into());
     }
     let record = match RunRecord::read(&record_path) {
@@ -368,10 +366,25 @@ pub fn run(args: &RunArgs, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
         controller: record.summary.clone(),
         plant: plant_summary,
         rows: record.rows.len(),
+        ended: ended(&exit, &record),
+        record_complete: record.complete,
+        safe_spans_s: report::safe_spans(&record),
+        lost_contact_spans_s: report::lost_contact_spans(&record, &plan.ctrl.task),
+        verdict: None,
     };
+    let mut summary = summary;
+    summary.verdict = plan
+        .ctrl
+        .task
+        .spec()
+        .map(|spec| report::verdict(spec, &summary, &record, &plan.ctrl.task));
     write_summary(&summary, &exit, &dir.join("summary.json"))?;
     let mut files = vec!["run.csv", "summary.json"];
-    files.extend(plots::pictures(&kind, &record, &dir));
+    let shading = plots::Shading {
+        safe: summary.safe_spans_s.clone(),
+        lost_contact: summary.lost_contact_spans_s.clone(),
+    };
+    files.extend(plots::pictures(&kind, &record, &shading, &dir));
     let out_dir = staging
         .commit()
         .map_err(|e| anyhow::anyhow!("cannot put the results in place: {e}"))?;
@@ -429,10 +442,51 @@ fn write_summary(summary: &Summary, exit: &PairExit, path: &Path) -> Result<()> 
         .with_context(|| format!("cannot write {}", path.display()))
 }
 
+/// How the run ended, in one word for summary.json's `ended`: the controller's own account
+/// when its record has one (`task_done`, `stopped`, `plant_lost`, `bound_elsewhere`), else
+/// what its exit says (`killed_by_signal_<n>`, `exit_<code>`).
+fn ended(exit: &PairExit, record: &RunRecord) -> String {
+    if record.complete && !record.summary.end.is_empty() {
+        return record.summary.end.clone();
+    }
+    match exit.controller {
+        ControllerExit::Killed(sig) => format!("killed_by_signal_{sig}"),
+        c => c
+            .code()
+            .map_or_else(|| "unknown".to_string(), |code| format!("exit_{code}")),
+    }
+}
+
+/// Exit code of `tdyn run` for a run that ended normally but out of its `[task.spec]`.
+pub const OUT_OF_SPEC: u8 = 6;
+
 /// The lines `tdyn run` prints after the table about how the run ended, and its exit code.
 pub fn ending(outcome: &RunOutcome) -> (Vec<String>, u8) {
     let exit = &outcome.exit;
     let mut lines = Vec::new();
+    if !outcome.summary.record_complete {
+        lines.push(format!(
+            "  the controller's record has no summary (the controller {}): the outputs cover the {} cycles it recorded",
+            exit.controller.describe(),
+            outcome.summary.rows
+        ));
+    }
+    let early = match exit.controller {
+        ControllerExit::Done | ControllerExit::TaskIncomplete => None,
+        ControllerExit::BusOrPeer => Some(4),
+        ControllerExit::BadConfiguration => Some(2),
+        ControllerExit::NoPlant => Some(3),
+        ControllerExit::Failed(_) | ControllerExit::Killed(_) => Some(1),
+    };
+    if let Some(code) = early {
+        lines.push(format!(
+            "  the run ended early ({}; {}): the outputs cover the {} cycles run before; exit {code}",
+            outcome.summary.ended,
+            exit.controller.describe(),
+            outcome.summary.rows
+        ));
+        return (lines, code);
+    }
     if exit.stop_requested {
         lines.push(format!(
             "  stopped on request (ctrl-c or SIGTERM): the outputs cover the {} cycles run before",
@@ -461,6 +515,27 @@ pub fn ending(outcome: &RunOutcome) -> (Vec<String>, u8) {
             "  the run ended in safe mode: the task did not complete in run mode{reason}; controller exit 5"
         ));
         return (lines, 5);
+    }
+    // Only a task that ran to its end is judged by its exit code (a run stopped on request
+    // keeps exit 0; its verdict is still in the table and summary.json).
+    let judged = outcome.summary.ended == "task_done";
+    if let Some(v) = outcome
+        .summary
+        .verdict
+        .as_ref()
+        .filter(|v| judged && !v.in_spec)
+    {
+        let failed: Vec<String> = v
+            .criteria
+            .iter()
+            .filter(|c| !c.pass)
+            .map(|c| format!("{} ({})", c.key, c.note))
+            .collect();
+        lines.push(format!(
+            "  out of spec: {}; exit {OUT_OF_SPEC}",
+            failed.join(", ")
+        ));
+        return (lines, OUT_OF_SPEC);
     }
     (lines, 0)
 }
@@ -541,6 +616,11 @@ mod tests {
                 plant: None,
                 speed_vs_realtime: 1.0,
                 rows: 10,
+                ended: "task_done".into(),
+                record_complete: true,
+                safe_spans_s: Vec::new(),
+                lost_contact_spans_s: Vec::new(),
+                verdict: None,
             },
             exit,
             files: vec!["run.csv", "summary.json"],

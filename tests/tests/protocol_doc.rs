@@ -504,6 +504,7 @@ fn protocol_doc_states_every_flag_mode_and_reason() {
             ("FORCE_STALE", c::FORCE_STALE),
             ("FINAL", c::FINAL),
             ("RESEEDED", c::RESEEDED),
+            ("REPEATED_STATE", c::REPEATED_STATE),
         ])
     );
     let modes = bits(&doc, "Controller modes");

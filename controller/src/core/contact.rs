@@ -223,6 +223,17 @@ impl ContactSupervisor {
         matches!(self.state, State::Contact { .. })
     }
 
+    /// After safe mode: back to free and armed, so that a commanded force is found again by a
+    /// guarded approach from where the tool is and ramped from the force found, never blended
+    /// into free space. (`H` was reset by the resumption: nothing is bled off.)
+    pub fn restart(&mut self) {
+        self.state = State::Free;
+        self.armed = true;
+        self.count = 0;
+        self.bleed = None;
+        self.last_h = 0.0;
+    }
+
     /// The compensator's output of the cycle (called after the law ran), for the bleed-off
     /// on release.
     pub fn observe_h(&mut self, h_out: f64) {

@@ -115,6 +115,13 @@ pub struct ControllerCore {
     near_singular: u64,
     reseeds: u64,
     contact: Option<ContactSupervisor>,
+    /// The task's re-approach after safe mode when it has no `[task.contact]`.
+    recovery: Option<ContactSupervisor>,
+    /// The recovery supervisor runs (from the first resumption on).
+    recovering: bool,
+    /// The push side of each task axis (`Task::push_signs`).
+    push_sign: AxisArray,
+    pull_clamps: u64,
     sensing: Option<ForceSensing>,
 }
 
@@ -131,6 +138,10 @@ impl ControllerCore {
             cfg,
             law,
             contact: task.contact(),
+            recovery: task.recovery(),
+            recovering: false,
+            push_sign: task.push_signs(),
+            pull_clamps: 0,
             task,
             blend: None,
             near_singular: 0,
@@ -148,7 +159,14 @@ impl ControllerCore {
 
     /// Times contact was lost while a force was commanded (0 without `[task.contact]`).
     pub fn contact_losses(&self) -> u64 {
-        self.contact.map_or(0, |c| c.losses())
+        self.contact.or(self.recovery).map_or(0, |c| c.losses())
+    }
+
+    /// Cycles whose force set-point would have pulled on a one-sided contact (the blend or
+    /// the supervisor asked for a force on the other side of the task's push side) and was
+    /// clamped to zero.
+    pub fn pull_clamps(&self) -> u64 {
+        self.pull_clamps
     }
 
     /// The law (for the shell's final command: gravity compensation).
@@ -256,23 +274,60 @@ impl ControllerCore {
                         &x,
                         &out.f,
                     ));
+                    // A task with contact goes back into it through its contact supervisor:
+                    // a guarded re-approach from where the tool is, then the force ramp from
+                    // the force found.
+                    if let Some(c) = &mut self.contact {
+                        c.restart();
+                    } else if let Some(c) = &mut self.recovery {
+                        c.restart();
+                        self.recovering = true;
+                    }
                 }
-                let sp = match self.blend.as_ref().and_then(|b| b.apply(t_s, &task_sp)) {
+                let blending = self.blend.as_ref().and_then(|b| b.apply(t_s, &task_sp));
+                let sp = match blending {
                     Some(sp) => sp,
                     None => {
                         self.blend = None;
                         task_sp
                     }
                 };
-                let sp = match &mut self.contact {
+                let supervisor = match (&mut self.contact, &mut self.recovery) {
+                    (Some(c), _) => Some(c),
+                    (None, Some(r)) if self.recovering => Some(r),
+                    _ => None,
+                };
+                let mut sp = match supervisor {
                     None => sp,
                     Some(c) => {
                         let x = self.law.task_position(q);
+                        // The supervised axis is never blended while a force is commanded on
+                        // it: its approach starts from the measured position.
+                        let mut sp = sp;
+                        let n = c.axis();
+                        if blending.is_some() && task_sp.f_n[n] != 0.0 {
+                            sp.x_m[n] = task_sp.x_m[n];
+                            sp.xd_m_s[n] = task_sp.xd_m_s[n];
+                            sp.xdd_m_s2[n] = task_sp.xdd_m_s2[n];
+                            sp.f_n[n] = task_sp.f_n[n];
+                        }
                         let (sp, ev) = c.apply(t_s, &sp, &x, &out.f, taring);
                         out.contact_event = ev;
                         sp
                     }
                 };
+                // A one-sided contact can only be pushed on: whatever the blend, the
+                // supervisor or the task asks, a force set-point never pulls.
+                let mut clamped = false;
+                for i in 0..self.axes {
+                    if sp.f_n[i] * self.push_sign[i] < 0.0 {
+                        sp.f_n[i] = 0.0;
+                        clamped = true;
+                    }
+                }
+                if clamped {
+                    self.pull_clamps += 1;
+                }
                 out.setpoint = sp;
                 let mut step = self.law.step(q, qd, force, &sp);
                 if let Some(t) = &tool {
@@ -304,6 +359,9 @@ impl ControllerCore {
         out_flags |= cond_flags;
         if tr.force_stale {
             out_flags |= flags::FORCE_STALE;
+        }
+        if tr.repeated {
+            out_flags |= flags::REPEATED_STATE;
         }
         out.tau_nm = tau;
         out.flags = out_flags;

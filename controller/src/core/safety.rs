@@ -120,7 +120,8 @@ pub fn check_state(s: &StateSample, lim: &InputLimits) -> Option<SafeReason> {
 /// Checks one force reading, `task_f` being its force per task axis.
 pub fn check_force(w: &WrenchSample, task_f: &AxisArray, lim: &InputLimits) -> Option<SafeReason> {
     let components = if lim.needs_moment { 6 } else { 3 };
-    if !w.version_ok || w.components < components {
+    // 3 or 6, whenever it comes (start-up refuses others too): a 4 mid-run is as wrong.
+    if !w.version_ok || !(w.components == 3 || w.components == 6) || w.components < components {
         return Some(SafeReason::WrongShape);
     }
     if w.force_n.iter().chain(&w.moment_nm).any(|x| !x.is_finite()) {

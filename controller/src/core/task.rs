@@ -35,6 +35,72 @@ pub struct TaskConfig {
     /// paper's law alone).
     #[serde(default)]
     pub contact: Option<ContactConfig>,
+    /// What "done" means for this task: `tdyn run` judges each criterion given (docs/integrity.md).
+    #[serde(default)]
+    pub spec: Option<TaskSpec>,
+}
+
+/// `[task.spec]`: the limits a run must meet to be in spec. Each key is optional; a key left
+/// out is not judged. `tdyn run` gives a verdict per key in its table and in summary.json and
+/// exits 6 when one fails (docs/integrity.md).
+#[derive(Debug, Clone, Copy, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TaskSpec {
+    /// Largest settled force error on the force axis, before and after a slope or slide
+    /// (from 0.5 s after contact until the lift-off) [N].
+    pub max_settled_force_error_n: Option<f64>,
+    /// Largest force error over the slope (the paper's surface) or during the slide [N].
+    pub max_transient_force_error_n: Option<f64>,
+    /// Largest |f| on the force axis within 0.5 s of first contact (the impact) [N].
+    pub max_impact_n: Option<f64>,
+    /// Largest tool position error |x_d - x| at the end of the task [m].
+    pub max_final_position_error_m: Option<f64>,
+    /// Largest share of the cycles in safe mode, 0 to 1.
+    pub max_safe_share: Option<f64>,
+    /// Largest time without contact while a contact force was commanded, after first contact
+    /// and before the lift-off [s].
+    pub max_lost_contact_s: Option<f64>,
+}
+
+impl TaskSpec {
+    /// The criteria given, as (key, limit).
+    pub fn criteria(&self) -> Vec<(&'static str, f64)> {
+        [
+            ("max_settled_force_error_n", self.max_settled_force_error_n),
+            (
+                "max_transient_force_error_n",
+                self.max_transient_force_error_n,
+            ),
+            ("max_impact_n", self.max_impact_n),
+            (
+                "max_final_position_error_m",
+                self.max_final_position_error_m,
+            ),
+            ("max_safe_share", self.max_safe_share),
+            ("max_lost_contact_s", self.max_lost_contact_s),
+        ]
+        .into_iter()
+        .filter_map(|(k, v)| v.map(|v| (k, v)))
+        .collect()
+    }
+
+    fn validate(&self) -> Result<(), KeyError> {
+        for (key, v) in self.criteria() {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(err(
+                    format!("spec.{key}"),
+                    format!("must be a finite number >= 0, got {v}"),
+                ));
+            }
+            if key == "max_safe_share" && v > 1.0 {
+                return Err(err(
+                    format!("spec.{key}"),
+                    format!("is a share of the cycles, 0 to 1, got {v}"),
+                ));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// `[task.surface_feedforward]`: when the surface geometry is roughly known, the normal
@@ -181,6 +247,12 @@ impl Channel {
         )
     }
 
+    /// Every value the channel holds between its segments: the initial one and each
+    /// segment's target (a quintic stays between its ends).
+    pub fn values(&self) -> impl Iterator<Item = f64> + '_ {
+        core::iter::once(self.initial).chain(self.segments[..self.len].iter().map(|q| q.to))
+    }
+
     /// Time after which the channel no longer changes [s].
     pub fn settled_after_s(&self) -> f64 {
         if self.len == 0 {
@@ -200,6 +272,8 @@ pub struct Task {
     force: [Channel; MAX_AXES],
     feedforward: Option<Feedforward>,
     contact: Option<ContactSupervisor>,
+    recovery: Option<ContactSupervisor>,
+    spec: Option<TaskSpec>,
 }
 
 /// Setpoint of one instant: what the law tracks, per task axis.
@@ -324,13 +398,75 @@ impl Task {
                     .map_err(|e| err(format!("contact.{}", e.key), e.problem))
             })
             .transpose()?;
-        Ok(Task {
+        if let Some(spec) = &cfg.spec {
+            spec.validate()?;
+        }
+        let mut task = Task {
             axes: n,
             position,
             force,
             feedforward,
             contact,
-        })
+            recovery: None,
+            spec: cfg.spec,
+        };
+        if contact.is_none() {
+            task.recovery = task.recovery_supervisor(axes);
+        }
+        Ok(task)
+    }
+
+    /// The push side of each task axis: the sign of every force the task commands on it
+    /// (+1 or -1), 0 where it commands none, or both signs (a two-sided contact). A force
+    /// set-point on the other side would pull on a contact that can only push.
+    pub fn push_signs(&self) -> AxisArray {
+        let mut out = [0.0; MAX_AXES];
+        for (i, o) in out.iter_mut().enumerate().take(self.axes) {
+            let (neg, pos) = self.force[i]
+                .values()
+                .fold((false, false), |(n, p), v| (n || v < 0.0, p || v > 0.0));
+            *o = match (neg, pos) {
+                (true, false) => -1.0,
+                (false, true) => 1.0,
+                _ => 0.0,
+            };
+        }
+        out
+    }
+
+    /// For a task that commands a one-sided force but has no `[task.contact]`: the contact
+    /// supervisor that takes the force axis back into contact after safe mode (a guarded
+    /// re-approach at 20 mm/s over at most 20 mm, contact at 5 N or 5 % of the largest
+    /// commanded force, the force ramped from the contact force over 0.1 s), never a force
+    /// set-point blended into free space. `None` without such a force.
+    fn recovery_supervisor(&self, axes: &[&str]) -> Option<ContactSupervisor> {
+        let signs = self.push_signs();
+        let (axis, f_max) = (0..self.axes)
+            .filter(|&i| signs[i] != 0.0)
+            .map(|i| (i, self.force[i].values().map(f64::abs).fold(0.0, f64::max)))
+            .max_by(|a, b| a.1.total_cmp(&b.1))?;
+        let cfg = ContactConfig {
+            axis: axes.get(axis)?.to_string(),
+            approach_speed_m_s: 0.02,
+            max_travel_m: 0.02,
+            threshold_n: (0.05 * f_max).max(5.0).min(0.5 * f_max),
+            release_threshold_n: None,
+            persist_cycles: 3,
+            ramp_s: 0.1,
+            bleed_s: 0.2,
+        };
+        ContactSupervisor::new(&cfg, axes).ok()
+    }
+
+    /// The supervisor of [`Task::push_signs`]'s force axis that re-approaches after safe mode
+    /// when the task has no `[task.contact]` (`None`: it has one, or no one-sided force).
+    pub fn recovery(&self) -> Option<ContactSupervisor> {
+        self.recovery
+    }
+
+    /// `[task.spec]`, if the scenario states one.
+    pub fn spec(&self) -> Option<&TaskSpec> {
+        self.spec.as_ref()
     }
 
     /// Number of task axes.
@@ -482,6 +618,7 @@ mod tests {
             }],
             surface_feedforward: None,
             contact: None,
+            spec: None,
         }
     }
 

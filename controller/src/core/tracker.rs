@@ -6,8 +6,12 @@
 //!
 //! Task time: with its own clock (`Clocking::Timer`) the controller counts releases, skipped
 //! ones too; released by states (`Clocking::State`, always so in lockstep) it follows the
-//! plant's sequence numbers exactly, so the task never runs ahead of the plant whatever the
-//! jitter of the states' arrival.
+//! plant's sequence numbers, so the task does not run ahead of the plant whatever the jitter
+//! of the states' arrival. In every mode task time advances by at least one period per
+//! cycle: a cycle that got no new state (a late state, a refused one, a lockstep timeout)
+//! runs one period after the last ([`Tracked::repeated`] marks it), and a state whose seq
+//! maps to a time already run is used at the next period ([`TrackerCounts::lead_cycles`]
+//! counts those periods). So the record's time strictly increases, one row per cycle.
 
 use super::safety::{InputLimits, SafeReason, check_force, check_state};
 use super::types::{AxisArray, StateSample, WrenchSample};
@@ -73,6 +77,9 @@ pub struct Tracked {
     pub new_plant: bool,
     /// The force reading used is older than the state used.
     pub force_stale: bool,
+    /// No new state was accepted for this release: the cycle runs on the state of the cycle
+    /// before (a repeated row of the record, at a later task time).
+    pub repeated: bool,
 }
 
 /// Running counts of the inputs.
@@ -88,6 +95,11 @@ pub struct TrackerCounts {
     pub foreign_samples: u64,
     /// Plant instances followed after the first (restarts).
     pub plant_restarts: u64,
+    /// Cycles that ran on the state of the cycle before ([`Tracked::repeated`]).
+    pub repeated_cycles: u64,
+    /// State clocking: periods the task time ran ahead of the plant's seq, because a cycle
+    /// without a new state moved it on one period (the largest lead seen).
+    pub lead_cycles: u64,
 }
 
 /// The tracker.
@@ -107,6 +119,9 @@ pub struct InputTracker {
     good_state: StateSample,
     good_force: WrenchSample,
     last_force_seq: Option<u64>,
+    last_force_stamp: u64,
+    /// (plant, seq, stamp) of the state the last cycle used.
+    last_used: (u64, u64, u64),
     counts: TrackerCounts,
 }
 
@@ -133,6 +148,8 @@ impl InputTracker {
             good_state: *first_state,
             good_force: *first_force,
             last_force_seq: Some(first_force.seq),
+            last_force_stamp: first_force.stamp_ns,
+            last_used: (first_state.plant_id, first_state.seq, first_state.stamp_ns),
             counts: TrackerCounts::default(),
         }
     }
@@ -213,13 +230,38 @@ impl InputTracker {
                 self.counts.skipped_releases += a.skipped;
             }
             Clocking::State => {
-                // Follows the plant: seq of the newest accepted state of the followed plant.
-                self.task_cycle = self.task_offset + (self.last_state_seq - self.seq_base);
+                // Follows the plant: seq of the newest accepted state of the followed plant,
+                // but never stands still: a cycle is one period after the one before.
+                let by_seq = self.task_offset + (self.last_state_seq - self.seq_base);
+                self.task_cycle = if first {
+                    by_seq
+                } else {
+                    by_seq.max(self.task_cycle.saturating_add(1))
+                };
+                self.counts.lead_cycles = self.counts.lead_cycles.max(self.task_cycle - by_seq);
             }
+        }
+        let used = (
+            self.good_state.plant_id,
+            self.good_state.seq,
+            self.good_state.stamp_ns,
+        );
+        let repeated = !first && used == self.last_used;
+        self.last_used = used;
+        if repeated {
+            self.counts.repeated_cycles += 1;
         }
 
         let mut force_ok = false;
         let force = a.force.or(first.then_some(&self.good_force));
+        // An exact repeat of the last force reading (same plant, seq and stamp: a lockstep
+        // plant re-publishing while it waits) is ignored, as a repeated state is.
+        let force = force.filter(|f| {
+            first
+                || !(f.plant_id == self.plant_id
+                    && Some(f.seq) == self.last_force_seq
+                    && f.stamp_ns == self.last_force_stamp)
+        });
         if let Some(f) = force {
             if f.plant_id != self.plant_id {
                 self.counts.foreign_samples += 1;
@@ -234,6 +276,7 @@ impl InputTracker {
                     fault = Some(SafeReason::SeqBackwards);
                 }
                 self.last_force_seq = Some(f.seq);
+                self.last_force_stamp = f.stamp_ns;
                 match check_force(f, &task_force(f), &self.cfg.limits) {
                     None => {
                         self.good_force = *f;
@@ -251,6 +294,7 @@ impl InputTracker {
             task_cycle: self.task_cycle,
             new_plant,
             force_stale: self.good_force.seq < self.good_state.seq,
+            repeated,
         }
     }
 
@@ -363,6 +407,7 @@ mod tests {
     fn force(seq: u64) -> WrenchSample {
         let mut f = WrenchSample::zero();
         f.seq = seq;
+        f.stamp_ns = seq.wrapping_mul(1_000_000);
         f.plant_id = 7;
         f
     }
@@ -413,16 +458,25 @@ mod tests {
         for k in 0..200 {
             if k % 3 == 1 {
                 let tr = d.release(None, 0);
-                assert_eq!(tr.task_cycle, seq - 1000, "no state: task time stays");
-                assert!(!tr.state_fresh);
+                assert_eq!(
+                    tr.task_cycle,
+                    seq - 1000 + 1,
+                    "no state: the cycle is one period after the last"
+                );
+                assert!(!tr.state_fresh && tr.repeated);
             } else {
                 seq += if k % 3 == 2 { 2 } else { 1 };
                 let tr = d.release(Some(state(seq)), 0);
-                assert_eq!(tr.task_cycle, seq - 1000);
-                assert!(tr.state_fresh && tr.fault.is_none(), "{tr:?}");
+                assert_eq!(tr.task_cycle, seq - 1000, "the next state's seq catches up");
+                assert!(
+                    tr.state_fresh && !tr.repeated && tr.fault.is_none(),
+                    "{tr:?}"
+                );
             }
         }
         assert_eq!(d.t.counts().skipped_states, 66);
+        assert_eq!(d.t.counts().repeated_cycles, 67);
+        assert_eq!(d.t.counts().lead_cycles, 1);
     }
 
     #[test]
@@ -445,13 +499,17 @@ mod tests {
         assert!(tr.state_fresh);
         // The plant re-publishes the state it waits on (same seq, same stamp).
         let tr = d.release(Some(state(1)), 0);
-        assert!(!tr.state_fresh && tr.fault.is_none(), "{tr:?}");
+        assert!(
+            !tr.state_fresh && tr.fault.is_none() && tr.repeated,
+            "{tr:?}"
+        );
         assert_eq!(d.t.counts().repeats, 1);
-        assert_eq!(tr.task_cycle, 1);
+        // A cycle is always one period after the one before.
+        assert_eq!(tr.task_cycle, 2);
     }
 
     #[test]
-    fn backwards_and_implausible_jumps_are_faults_and_do_not_move_task_time() {
+    fn backwards_and_implausible_jumps_are_faults_and_task_time_only_steps_on() {
         let mut d = Drive::new(cfg(Clocking::State, false), 100);
         d.release(Some(state(100)), 0);
         d.release(Some(state(101)), 0);
@@ -461,13 +519,14 @@ mod tests {
         // One period after the last state, a seq 10^6 ahead cannot be real.
         let tr = d.release(Some(state(1_000_101)), 0);
         assert_eq!(tr.fault, Some(SafeReason::SeqJump));
-        assert_eq!(tr.task_cycle, 1);
+        assert_eq!(tr.task_cycle, 3, "one period per cycle, not the seq's jump");
         // Near the end of the range: refused, never wraps task time.
         let tr = d.release(Some(state(u64::MAX - 1)), 0);
         assert_eq!(tr.fault, Some(SafeReason::SeqJump));
         let tr = d.release(Some(state(102)), 0);
         assert!(tr.state_fresh && tr.fault.is_none());
-        assert_eq!(tr.task_cycle, 2);
+        assert_eq!(tr.task_cycle, 5);
+        assert_eq!(d.t.counts().lead_cycles, 3);
     }
 
     #[test]
@@ -515,10 +574,10 @@ mod tests {
         next.plant_id = 9;
         let tr = d.release(Some(next), 0);
         assert!(tr.new_plant && tr.fault.is_none(), "{tr:?}");
-        assert_eq!(tr.task_cycle, 2);
+        assert_eq!(tr.task_cycle, 8, "after the 2 + 5 cycles run so far");
         next.seq = 1;
         next.stamp_ns = 1_000_000;
-        assert_eq!(d.release(Some(next), 0).task_cycle, 3);
+        assert_eq!(d.release(Some(next), 0).task_cycle, 9);
     }
 
     #[test]

@@ -77,6 +77,8 @@ impl StateSample {
 pub struct WrenchSample {
     /// The plant's sequence number (that of the joint state measured with it).
     pub seq: u64,
+    /// The plant's stamp (that of the joint state) [ns].
+    pub stamp_ns: u64,
     /// Whether the sample speaks this controller's protocol version.
     pub version_ok: bool,
     /// Components measured: 3 (force) or 6 (force and moment).
@@ -96,6 +98,7 @@ impl WrenchSample {
     pub fn zero() -> WrenchSample {
         WrenchSample {
             seq: 0,
+            stamp_ns: 0,
             version_ok: true,
             components: 6,
             force_n: [0.0; 3],
@@ -129,4 +132,7 @@ pub mod flags {
     pub const FORCE_STALE: u32 = 1 << 3;
     /// The rate limit started again from the plant's applied torque.
     pub const RESEEDED: u32 = 1 << 4;
+    /// The cycle ran on the same joint state as the cycle before: no new state was accepted
+    /// for its release (a late or missing state, a refused one, a repeat).
+    pub const REPEATED_STATE: u32 = 1 << 5;
 }

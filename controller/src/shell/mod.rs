@@ -171,6 +171,18 @@ pub enum End {
     BoundElsewhere(u64),
 }
 
+impl End {
+    /// The name in the record's summary (`LoopSummary::end`).
+    pub fn name(self) -> &'static str {
+        match self {
+            End::TaskDone => "task_done",
+            End::Stopped => "stopped",
+            End::PlantLost => "plant_lost",
+            End::BoundElsewhere(_) => "bound_elsewhere",
+        }
+    }
+}
+
 /// The controller's loop with all its parts: built by [`ControllerLoop::start`], driven one
 /// cycle at a time by [`ControllerLoop::cycle`], ended by [`ControllerLoop::finish`].
 #[derive(Debug)]
@@ -535,6 +547,11 @@ impl<'a> ControllerLoop<'a> {
             foreign_samples: counts.foreign_samples,
             plant_restarts: counts.plant_restarts,
             bus_errors: self.ports.bus_errors(),
+            repeated_cycles: counts.repeated_cycles,
+            lead_cycles: counts.lead_cycles,
+            pull_clamps: self.core.pull_clamps(),
+            contact_losses: self.core.contact_losses(),
+            end: end.name().to_string(),
             completed_in_run: end == End::TaskDone
                 && self.last_mode == Mode::Run
                 && sup.safe_cycles() as f64 <= self.cfg.shell.max_safe_share * self.cycle as f64,

@@ -226,6 +226,7 @@ pub fn state_from_wire(s: &JointState) -> StateSample {
 pub fn force_from_wire(f: &ForceSensor) -> WrenchSample {
     WrenchSample {
         seq: f.seq,
+        stamp_ns: f.stamp_ns,
         version_ok: f.version == PROTOCOL_VERSION,
         components: f.components as usize,
         force_n: f.force_n,
@@ -252,6 +253,7 @@ pub fn flags_to_wire(f: u32) -> u32 {
         (flags::RATE_LIMITED, command_flags::RATE_LIMITED),
         (flags::FORCE_STALE, command_flags::FORCE_STALE),
         (flags::RESEEDED, command_flags::RESEEDED),
+        (flags::REPEATED_STATE, command_flags::REPEATED_STATE),
     ]
     .into_iter()
     .filter(|(core, _)| f & core != 0)

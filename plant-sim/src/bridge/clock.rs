@@ -20,6 +20,10 @@ use super::ports::PlantPorts;
 /// Lockstep: how long to poll for the answering torque before blocking on its event [ns].
 pub const LOCKSTEP_SPIN_NS: u64 = 50_000;
 
+/// A lockstep plant lets go of a bound controller that sent no torque for this wall time
+/// (killed, or stalled): the arm goes on its brakes and the next controller may bind.
+pub const LOCKSTEP_RELEASE_NS: u64 = 2_000_000_000;
+
 /// Real time: the part of the period left to the absolute-deadline sleep [ns].
 const SLEEP_MARGIN_NS: u64 = 50_000;
 
@@ -143,6 +147,11 @@ impl PlantClock {
                     if now - last_pub > *republish_ns {
                         ports.publish_pair(force, state);
                         last_pub = now;
+                    }
+                    // No period passes while a lockstep plant waits, so the hold window
+                    // never runs out: a controller silent for this wall time is let go.
+                    if now - publish_ns > LOCKSTEP_RELEASE_NS {
+                        keeper.release_silent();
                     }
                     // The answer usually comes within microseconds: poll briefly before
                     // blocking on the event (saves a wake-up a cycle).

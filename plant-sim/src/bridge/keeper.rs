@@ -5,6 +5,12 @@
 //!   it; commands of any other instance are rejected and counted, until the bound one
 //!   releases the arm (its final `stopped` command) or goes silent past the hold window
 //!   (dead or stalled): then the next controller may take over.
+//! - A command of the bound controller whose `seq` does not advance on the last one it
+//!   screened (a replay of its own earlier torques, or another process publishing with its
+//!   id) is refused and counted (`rejected`, and `replayed` on its own).
+//! - A lockstep plant sees no periods pass while it waits, so the hold window never runs
+//!   out there: the clock calls [`TorqueKeeper::release_silent`] after a wall-time limit
+//!   without a torque, which puts the arm on its brakes and lets the next controller bind.
 //! - It enforces the plant's own torque and rate limits (a drive's last line of defence,
 //!   whatever it is sent), counting each clamp.
 //! - Before any controller commanded the arm it stays on its brakes; when torques stop
@@ -70,8 +76,14 @@ pub struct KeeperCounts {
     pub safe_entries: u64,
     /// Cycles on the brakes.
     pub braked_cycles: u64,
-    /// Invalid commands (version, dof, non-finite).
+    /// Invalid commands (version, dof, non-finite), and commands of the bound controller
+    /// whose seq did not advance (`replayed`).
     pub rejected: u64,
+    /// Commands of the bound controller whose seq did not advance on the last one screened:
+    /// a replay, or a second process publishing with its id. Counted in `rejected` too.
+    pub replayed: u64,
+    /// Times a silent bound controller was let go on the wall-time limit (lockstep).
+    pub silent_releases: u64,
     /// Commands of another controller than the bound one.
     pub foreign: u64,
     /// Commands clamped to the plant's torque limit.
@@ -91,11 +103,15 @@ pub struct TorqueKeeper {
     cfg: KeeperConfig,
     bound: Option<u64>,
     last_seq: Option<u64>,
+    /// (controller, seq) of the last command that passed the screen.
+    screened: Option<(u64, u64)>,
     last_tau: [f64; MAX_DOF],
     applied: [f64; MAX_DOF],
     braked: bool,
     safe: bool,
     released: bool,
+    /// The command applied was clamped to the plant's own limits (the `LIMITED` flag).
+    limited: bool,
     missed_run: u64,
     counts: KeeperCounts,
     pending: KeeperEvents,
@@ -108,11 +124,13 @@ impl TorqueKeeper {
             cfg,
             bound: None,
             last_seq: None,
+            screened: None,
             last_tau: [0.0; MAX_DOF],
             applied: [0.0; MAX_DOF],
             braked: true,
             safe: false,
             released: false,
+            limited: false,
             missed_run: 0,
             counts: KeeperCounts::default(),
             pending: KeeperEvents::default(),
@@ -134,10 +152,15 @@ impl TorqueKeeper {
         &self.applied
     }
 
+    /// A command the plant may apply: protocol version, dof, every used torque finite, a
+    /// controller id (0 names none), and not `waiting` (a starting controller's torques are
+    /// not meant to be applied: they neither bind the plant nor take it off its brakes).
     fn valid(&self, t: &JointTorque) -> bool {
         t.version == PROTOCOL_VERSION
             && t.dof as usize == self.cfg.dof
             && t.tau_nm[..self.cfg.dof].iter().all(|v| v.is_finite())
+            && t.controller_id != 0
+            && ControllerMode::from_wire(t.mode) != ControllerMode::Waiting
     }
 
     /// Whether the bound controller let go: it stopped, or went silent past the hold window.
@@ -163,9 +186,34 @@ impl TorqueKeeper {
             self.counts.foreign += 1;
             self.pending.foreign = true;
             false
+        } else if self
+            .screened
+            .is_some_and(|(id, seq)| id == t.controller_id && t.seq <= seq)
+        {
+            // A controller's seq counts its cycles: one that does not advance is not its.
+            self.counts.replayed += 1;
+            self.counts.rejected += 1;
+            self.pending.rejected = true;
+            false
         } else {
+            self.screened = Some((t.controller_id, t.seq));
             true
         }
+    }
+
+    /// Lets go of a bound controller that sent nothing for a wall-time limit (a lockstep
+    /// plant, where no period passes while it waits, calls it): the arm goes on its brakes
+    /// and the next controller's first valid command binds it (the bound one too, if it
+    /// comes back). Returns whether a controller was let go.
+    pub fn release_silent(&mut self) -> bool {
+        if self.bound.is_none() || self.released {
+            return false;
+        }
+        self.released = true;
+        self.braked = true;
+        self.safe = false;
+        self.counts.silent_releases += 1;
+        true
     }
 
     /// Decides this period's torque from the newest command that passed [`Self::screen`], if
@@ -271,6 +319,7 @@ impl TorqueKeeper {
         if limited.rate_limited {
             self.counts.rate_limited += 1;
         }
+        self.limited = limited.saturated || limited.rate_limited;
         self.last_tau = tau;
     }
 
@@ -285,6 +334,9 @@ impl TorqueKeeper {
         }
         if self.safe {
             f |= plant_flags::SAFE_TORQUE;
+        }
+        if self.limited && !self.safe && !self.braked {
+            f |= plant_flags::LIMITED;
         }
         f
     }
@@ -397,8 +449,9 @@ mod tests {
     fn the_plants_own_limits_clamp_and_count() {
         let mut k = TorqueKeeper::new(cfg());
         let (a, _) = feed(&mut k, &cmd(7, 0, [5000.0, -30.0]));
-        // From the brakes (zero torque): at most 100 N m per cycle.
+        // From the brakes (zero torque): at most 100 N m per cycle, and the state says so.
         assert_eq!(torque(a), [100.0, -30.0]);
+        assert_ne!(k.flags() & plant_flags::LIMITED, 0);
         let (a, _) = feed(&mut k, &cmd(7, 1, [5000.0, -30.0]));
         assert_eq!(torque(a), [200.0, -30.0]);
         assert_eq!(k.counts().rate_limited, 2);
@@ -467,7 +520,52 @@ mod tests {
         t = cmd(7, 2, [1.0, 0.0]);
         t.version = 1;
         assert!(feed(&mut k, &t).1.rejected);
-        assert_eq!(k.counts().rejected, 3);
+        // Controller id 0 names none; a waiting controller's torque is not meant to be
+        // applied: neither binds the plant nor takes it off its brakes.
+        assert!(feed(&mut k, &cmd(0, 3, [1.0, 0.0])).1.rejected);
+        t = cmd(7, 4, [1.0, 0.0]);
+        t.mode = ControllerMode::Waiting as u32;
+        let (a, ev) = feed(&mut k, &t);
+        assert!(ev.rejected && a == Apply::Brake);
+        assert_eq!(k.counts().rejected, 5);
         assert_eq!(k.bound_controller(), 0);
+    }
+
+    #[test]
+    fn a_replay_or_a_spoof_of_the_bound_controller_is_never_applied() {
+        let mut k = TorqueKeeper::new(cfg());
+        for s in 0..10 {
+            feed(&mut k, &cmd(7, s, [10.0, 0.0]));
+        }
+        // Its own earlier torques again, and a second process publishing with its id but
+        // without its seq: refused and counted, the last good torque held.
+        for s in [9, 3, 0, 9] {
+            let (a, ev) = feed(&mut k, &cmd(7, s, [-900.0, 900.0]));
+            assert!(ev.rejected, "seq {s}");
+            assert_eq!(torque(a), [10.0, 0.0]);
+        }
+        assert_eq!((k.counts().replayed, k.counts().rejected), (4, 4));
+        let (a, _) = feed(&mut k, &cmd(7, 10, [20.0, 0.0]));
+        assert_eq!(torque(a), [20.0, 0.0], "the real next torque goes through");
+        // Even after the controller released the arm, its old torques stay refused.
+        let mut stop = cmd(7, 11, [0.0, 0.0]);
+        stop.mode = ControllerMode::Stopped as u32;
+        feed(&mut k, &stop);
+        assert!(feed(&mut k, &cmd(7, 5, [300.0, 0.0])).1.rejected);
+    }
+
+    #[test]
+    fn a_silent_controller_let_go_on_the_wall_time_limit_leaves_the_arm_to_the_next() {
+        let mut k = TorqueKeeper::new(cfg());
+        feed(&mut k, &cmd(7, 0, [50.0, 0.0]));
+        assert!(k.release_silent());
+        assert_eq!(k.counts().silent_releases, 1);
+        assert_ne!(k.flags() & plant_flags::BRAKED, 0, "back on the brakes");
+        assert!(!k.release_silent(), "once");
+        let (a, ev) = feed(&mut k, &cmd(9, 0, [5.0, 0.0]));
+        assert_eq!(ev.bound, Some(9));
+        assert_eq!(torque(a), [5.0, 0.0]);
+        assert_eq!(k.bound_controller(), 9);
+        assert!(feed(&mut k, &cmd(7, 1, [50.0, 0.0])).1.foreign);
     }
 }
