@@ -104,8 +104,9 @@ fn pushing(r: &tdyn_controller::RecordRow, k: usize, fd: f64) -> bool {
     r.f_n[k] * fd.signum() >= 0.05 * fd.abs()
 }
 
-/// The spans, after the first contact, in which the task commanded at least half its largest
-/// contact force but the tool pushed with less than 5 % of it: it had lost contact. Judged
+/// The spans, from 0.5 s after the first contact, in which the task commanded its full contact
+/// force (within 1 %: not its ramps, not the lift-off) but the tool pushed with less than 5 %
+/// of it: it had lost contact. Judged
 /// against the task's own set-point, not the one a contact supervisor made of it (which is
 /// zero while it approaches or after it gave up).
 pub fn lost_contact_spans(record: &RunRecord, task: &Task) -> Vec<[f64; 2]> {
@@ -114,7 +115,7 @@ pub fn lost_contact_spans(record: &RunRecord, task: &Task) -> Vec<[f64; 2]> {
     };
     let commanded = |r: &tdyn_controller::RecordRow| {
         let fd = task.at(r.t_s).f_n[k];
-        (fd.abs() >= 0.5 * f_max).then_some(fd)
+        (fd.abs() >= 0.99 * f_max).then_some(fd)
     };
     let Some(first) = record
         .rows
@@ -123,6 +124,14 @@ pub fn lost_contact_spans(record: &RunRecord, task: &Task) -> Vec<[f64; 2]> {
     else {
         return Vec::new();
     };
+    // The impact's bounce is the impact criterion's business: from 0.5 s after first contact
+    // (as the settled force error).
+    let settled_from = record.rows[first].t_s + 0.5;
+    let first = first
+        + record.rows[first..]
+            .iter()
+            .position(|r| r.t_s >= settled_from)
+            .unwrap_or(record.rows.len() - first);
     spans(&record.rows[first..], |r| {
         commanded(r).is_some_and(|fd| !pushing(r, k, fd))
     })
@@ -714,4 +723,46 @@ pub fn table(s: &Summary) -> String {
         verdict_lines(v, &mut out);
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tdyn_controller::RecordRow;
+
+    fn row(t_s: f64, mode: ControllerMode, flags: u32) -> RecordRow {
+        RecordRow {
+            t_s,
+            mode: mode as u8,
+            flags,
+            ..RecordRow::default()
+        }
+    }
+
+    #[test]
+    fn spans_cover_consecutive_rows_and_a_repeat_is_marked() {
+        let rows: Vec<RecordRow> = (0..10)
+            .map(|k| {
+                let m = if (3..6).contains(&k) || k == 9 {
+                    ControllerMode::Safe
+                } else {
+                    ControllerMode::Run
+                };
+                row(k as f64 * 1e-3, m, 0)
+            })
+            .collect();
+        let rec = RunRecord {
+            rows,
+            ..RunRecord::default()
+        };
+        assert_eq!(safe_spans(&rec), vec![[0.003, 0.006], [0.009, 0.009]]);
+        let r = row(0.0, ControllerMode::Run, 0);
+        assert_eq!(mode_cell(&r), "run");
+        let r = row(
+            0.0,
+            ControllerMode::Safe,
+            tdyn_protocol::command_flags::REPEATED_STATE,
+        );
+        assert_eq!(mode_cell(&r), "safe+repeat");
+    }
 }

@@ -207,7 +207,11 @@ fn real_time_runs_have_strictly_increasing_time_in_every_tick_mode() {
             &["--plant-clock", "realtime", "--tick", tick],
         );
         let st = run.wait(SAFETY);
-        assert!(st.code().is_some(), "{tick}: {}", run.log());
+        assert!(
+            st.code().is_some() && out.join("summary.json").exists(),
+            "{tick}: {st}\n{}",
+            run.log()
+        );
         let s = summary(&out);
         let rows = s["rows"].as_u64().unwrap();
         assert_eq!(rows, s["controller"]["cycles"].as_u64().unwrap(), "{tick}");

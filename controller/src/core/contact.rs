@@ -526,6 +526,38 @@ mod tests {
     }
 
     #[test]
+    fn a_restart_after_safe_mode_re_approaches_from_where_the_tool_is() {
+        let mut c = ContactSupervisor::new(&cfg(), &["y", "z"]).unwrap();
+        let task = sp(0.0, -100.0);
+        c.apply(0.0, &task, &ax(0.002), &ax(0.0), false);
+        for k in 0..3 {
+            c.apply(0.1 + k as f64 * 1e-3, &task, &ax(0.0), &ax(-10.0), false);
+        }
+        assert!(c.in_contact());
+        // Safe mode pushed the tool 3 mm off the surface; on resumption the supervisor starts
+        // over: an approach from the tool's position at the bounded speed, no force asked.
+        c.restart();
+        let (s, e) = c.apply(2.0, &task, &ax(0.003), &ax(0.0), false);
+        assert_eq!(e, None);
+        assert_eq!((s.x_m[1], s.xd_m_s[1], s.f_n[1]), (0.003, -0.02, 0.0));
+        assert_eq!(s.h_override[1], Some(0.0));
+        // Found again: the force ramps from the force found.
+        for k in 0..3 {
+            c.apply(2.1 + k as f64 * 1e-3, &task, &ax(0.0), &ax(-12.0), false);
+        }
+        assert!(c.in_contact());
+        // Still in contact at the resumption: found within persist_cycles, ramp from there.
+        c.restart();
+        let mut e = None;
+        for k in 0..3 {
+            e = c
+                .apply(3.0 + k as f64 * 1e-3, &task, &ax(0.0), &ax(-90.0), false)
+                .1;
+        }
+        assert_eq!(e, Some(ContactEvent::Touched));
+    }
+
+    #[test]
     fn bad_values_name_the_key() {
         let mut c = cfg();
         c.threshold_n = 0.0;

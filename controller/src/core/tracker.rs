@@ -593,6 +593,55 @@ mod tests {
     }
 
     #[test]
+    fn an_exact_force_repeat_is_ignored_and_a_wrong_shape_is_refused_mid_run() {
+        let mut d = Drive::new(cfg(Clocking::State, true), 0);
+        d.release(Some(state(0)), 0);
+        d.release(Some(state(1)), 0);
+        // The same force reading again (same seq and stamp), alone: neither new nor backwards.
+        let f = force(1);
+        let tr = d.t.update(
+            &Arrivals {
+                skipped: 0,
+                state: None,
+                force: Some(&f),
+                timed_out: false,
+                now_ns: 3_000_000,
+            },
+            yz,
+        );
+        assert!(tr.fault.is_none() && !tr.force_fresh, "{tr:?}");
+        // Another stamp with the same seq is a sequence fault.
+        let mut g = force(1);
+        g.stamp_ns += 1;
+        let tr = d.t.update(
+            &Arrivals {
+                skipped: 0,
+                state: None,
+                force: Some(&g),
+                timed_out: false,
+                now_ns: 4_000_000,
+            },
+            yz,
+        );
+        assert_eq!(tr.fault, Some(SafeReason::SeqBackwards));
+        // A force of 4 components mid-run is refused, as at start.
+        let s = state(2);
+        let mut bad = force(2);
+        bad.components = 4;
+        let tr = d.t.update(
+            &Arrivals {
+                skipped: 0,
+                state: Some(&s),
+                force: Some(&bad),
+                timed_out: false,
+                now_ns: 5_000_000,
+            },
+            yz,
+        );
+        assert_eq!(tr.fault, Some(SafeReason::WrongShape));
+    }
+
+    #[test]
     fn a_bad_value_is_a_fault_but_keeps_the_last_good_state() {
         let mut d = Drive::new(cfg(Clocking::State, true), 0);
         d.release(Some(state(0)), 0);
