@@ -479,12 +479,7 @@ fn null_space_plot(tr: &ArmTrack, scenario: &str, path: &Path) -> PlotResult {
 
 /// Draws a run's pictures into `dir` and returns the names of those written; one that
 /// cannot be drawn is skipped with a warning (the run's data is in run.csv either way).
-pub fn pictures(
-    kind: &RunKind,
-    rec: &RunRecord,
-    sh: &Shading,
-    dir: &Path,
-) -> Vec<&'static str> {
+pub fn pictures(kind: &RunKind, rec: &RunRecord, sh: &Shading, dir: &Path) -> Vec<&'static str> {
     let mut written = Vec::new();
     let mut draw = |name: &'static str, r: PlotResult| match r {
         Ok(()) => written.push(name),

@@ -352,7 +352,7 @@ pub fn run(args: &RunArgs, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
     kind.write_csv(&record, &dir.join("run.csv"))?;
     let (physics, arm) = kind.figures(&record);
     let sim_s = record.rows.len() as f64 * record.period_s;
-    let summary = Summary {
+    let mut summary = Summary {
         scenario: record.scenario.clone(),
         plant_clock: plan.clock.name().to_string(),
         tick: record.tick.clone(),
@@ -372,7 +372,6 @@ pub fn run(args: &RunArgs, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
         lost_contact_spans_s: report::lost_contact_spans(&record, &plan.ctrl.task),
         verdict: None,
     };
-    let mut summary = summary;
     summary.verdict = plan
         .ctrl
         .task

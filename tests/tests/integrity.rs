@@ -198,7 +198,7 @@ fn a_killed_controller_still_leaves_the_rows_it_recorded() {
 fn real_time_runs_have_strictly_increasing_time_in_every_tick_mode() {
     for tick in ["timer", "state", "locked"] {
         let sb = Sandbox::new(&format!("int_time_{tick}"));
-        let scenario = sb.write("s.toml", &paper_with(2.0, &[]));
+        let scenario = sb.write("s.toml", &paper_scenario());
         let out = sb.dir.join("out");
         let mut run = spawn_run(
             &sb,

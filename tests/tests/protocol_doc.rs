@@ -525,3 +525,45 @@ fn protocol_doc_states_every_flag_mode_and_reason() {
         "a reason PROTOCOL.md does not list"
     );
 }
+
+/// The answers PROTOCOL.md gives a bridge writer (issue 18), each next to the code or test
+/// that makes it true: the wording is pinned here, the behaviour by the tests named.
+#[test]
+fn protocol_doc_answers_the_bridge_writers_questions() {
+    let doc = doc();
+    let flat = doc.split_whitespace().collect::<Vec<_>>().join(" ");
+    let has = |s: &str| assert!(flat.contains(s), "PROTOCOL.md does not say: {s}");
+    // Which services a plant creates, with which settings (a reader of controller_status too).
+    has(
+        "it **publishes** joint_state (and notifies its event service), force_sensor and plant_status, and **subscribes** to joint_torque",
+    );
+    has("with the same settings (max buffer 16)");
+    // tdyn refuses a service of other settings (integrity.rs: two publishers refused).
+    has("**refuses one that differs from the tables below in any setting**");
+    // Waiting torques, id 0, replays (keeper.rs unit tests).
+    has("`controller_id` 0 names no controller");
+    has(
+        "A torque with `mode` = 0 (`waiting`) is refused the same way: it neither binds the plant nor takes it off its brakes",
+    );
+    has("whose `seq` is not larger than the last one the plant took from it");
+    // The lockstep plant lets a silent controller go (integrity.rs: kill -9, a new one runs).
+    let secs = tdyn_plant_sim::bridge::clock::LOCKSTEP_RELEASE_NS / 1_000_000_000;
+    has(&format!(
+        "no torque of the bound controller for {secs} s while the plant waits"
+    ));
+    // The safe torque and the plant's limits; LIMITED is set.
+    has("The safe torque `-D qd` is clamped to the torque limit too");
+    has("| 7 | `LIMITED` | the plant clamped this period's command");
+    // The claim file's exact form.
+    has("one line of text `pid <pid> (<program>), holding since unix time <s>`");
+    // NaN beyond dof, wrong force shape, repeats.
+    has("tdyn's readers ignore them (a NaN there is neither checked nor used)");
+    has("is refused whenever it comes");
+    has(
+        "controller ignores a repeat of the same seq and stamp (of the state and of the force alike",
+    );
+    // What a bridge does with the status fields.
+    has("fill every field of plant_status");
+    // Repeated rows and task time.
+    has("sets `REPEATED_STATE` in its torque, trace and record row");
+}

@@ -319,9 +319,9 @@ impl ControllerCore {
                 // A one-sided contact can only be pushed on: whatever the blend, the
                 // supervisor or the task asks, a force set-point never pulls.
                 let mut clamped = false;
-                for i in 0..self.axes {
-                    if sp.f_n[i] * self.push_sign[i] < 0.0 {
-                        sp.f_n[i] = 0.0;
+                for (f, push) in sp.f_n.iter_mut().zip(&self.push_sign).take(self.axes) {
+                    if *f * push < 0.0 {
+                        *f = 0.0;
                         clamped = true;
                     }
                 }
