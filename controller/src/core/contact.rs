@@ -223,6 +223,17 @@ impl ContactSupervisor {
         matches!(self.state, State::Contact { .. })
     }
 
+    /// After safe mode: back to free and armed, so that a commanded force is found again by a
+    /// guarded approach from where the tool is and ramped from the force found, never blended
+    /// into free space. (`H` was reset by the resumption: nothing is bled off.)
+    pub fn restart(&mut self) {
+        self.state = State::Free;
+        self.armed = true;
+        self.count = 0;
+        self.bleed = None;
+        self.last_h = 0.0;
+    }
+
     /// The compensator's output of the cycle (called after the law ran), for the bleed-off
     /// on release.
     pub fn observe_h(&mut self, h_out: f64) {
@@ -512,6 +523,38 @@ mod tests {
         assert_eq!(e, Some(ContactEvent::NoSurface));
         assert!((s.x_m[1] - (0.002 - 0.01)).abs() < 1e-15 && s.xd_m_s[1] == 0.0);
         assert_eq!(c.apply(1.1, &task, &ax(-0.008), &ax(0.0), false).1, None);
+    }
+
+    #[test]
+    fn a_restart_after_safe_mode_re_approaches_from_where_the_tool_is() {
+        let mut c = ContactSupervisor::new(&cfg(), &["y", "z"]).unwrap();
+        let task = sp(0.0, -100.0);
+        c.apply(0.0, &task, &ax(0.002), &ax(0.0), false);
+        for k in 0..3 {
+            c.apply(0.1 + k as f64 * 1e-3, &task, &ax(0.0), &ax(-10.0), false);
+        }
+        assert!(c.in_contact());
+        // Safe mode pushed the tool 3 mm off the surface; on resumption the supervisor starts
+        // over: an approach from the tool's position at the bounded speed, no force asked.
+        c.restart();
+        let (s, e) = c.apply(2.0, &task, &ax(0.003), &ax(0.0), false);
+        assert_eq!(e, None);
+        assert_eq!((s.x_m[1], s.xd_m_s[1], s.f_n[1]), (0.003, -0.02, 0.0));
+        assert_eq!(s.h_override[1], Some(0.0));
+        // Found again: the force ramps from the force found.
+        for k in 0..3 {
+            c.apply(2.1 + k as f64 * 1e-3, &task, &ax(0.0), &ax(-12.0), false);
+        }
+        assert!(c.in_contact());
+        // Still in contact at the resumption: found within persist_cycles, ramp from there.
+        c.restart();
+        let mut e = None;
+        for k in 0..3 {
+            e = c
+                .apply(3.0 + k as f64 * 1e-3, &task, &ax(0.0), &ax(-90.0), false)
+                .1;
+        }
+        assert_eq!(e, Some(ContactEvent::Touched));
     }
 
     #[test]
