@@ -104,7 +104,16 @@ impl Periodic {
     /// Waits for the next release as `wait` says (sleep, sleep then spin, or spin). Returns
     /// `None` if a signal interrupted a sleep (check the stop flag, then call again).
     pub fn wait_with(&mut self, wait: &Wait) -> Option<Release> {
-        if !wait.until(self.next_ns) {
+        self.wait_ahead_with(wait, 0)
+    }
+
+    /// Waits as `wait` says until `ahead_ns` before the next release (a locked tick wakes
+    /// ahead of the state it releases on). The release returned is scheduled at that wake
+    /// target, so that its latency is the wait's own lateness; its deadline is the release
+    /// after, and a wake a whole period or more past the release itself skips. Returns `None`
+    /// if a signal interrupted a sleep.
+    pub fn wait_ahead_with(&mut self, wait: &Wait, ahead_ns: u64) -> Option<Release> {
+        if !wait.until(self.next_ns.saturating_sub(ahead_ns)) {
             return None;
         }
         let actual_ns = monotonic_ns();
@@ -117,7 +126,7 @@ impl Periodic {
         }
         self.next_ns = scheduled_ns + self.period_ns;
         Some(Release {
-            scheduled_ns,
+            scheduled_ns: scheduled_ns.saturating_sub(ahead_ns),
             actual_ns,
             deadline_ns: self.next_ns,
             skipped,
@@ -170,6 +179,23 @@ mod tests {
         // the ones it skipped: the shifted release is `skipped` periods before.
         assert_eq!(r.scheduled_ns - r.skipped * 1_000_000, t0 - 30_000);
         assert_eq!(r.deadline_ns, r.scheduled_ns + 1_000_000);
+        assert_eq!(clock.next_ns(), r.deadline_ns);
+    }
+
+    #[test]
+    fn a_wait_ahead_wakes_before_the_release_and_keeps_the_period() {
+        let t0 = monotonic_ns() + 2_000_000;
+        let mut clock = Periodic::starting_at(t0, 1_000_000);
+        let r = loop {
+            if let Some(r) = clock.wait_ahead_with(&Wait::SLEEP, 300_000) {
+                break r;
+            }
+        };
+        // Scheduled at the wake target, `skipped` periods on when woken late; the deadline
+        // and the next release are the clock's own.
+        assert_eq!(r.scheduled_ns, t0 + r.skipped * 1_000_000 - 300_000);
+        assert!(r.actual_ns >= r.scheduled_ns);
+        assert_eq!(r.deadline_ns, t0 + (r.skipped + 1) * 1_000_000);
         assert_eq!(clock.next_ns(), r.deadline_ns);
     }
 }

@@ -25,7 +25,7 @@ pub mod wait;
 pub use clock::{Periodic, Release, monotonic_ns};
 pub use events::{Event, EventRing};
 pub use limits::{Limited, limit_torque};
-pub use lock::{LockConfig, LockReport, LockSettings, LockState, PhaseLock};
+pub use lock::{LockConfig, LockReport, LockSettings, LockState, PhaseLock, WakeLead};
 pub use setup::{RtReport, RtSettings};
 pub use stats::{LatencyHistogram, Percentiles};
 pub use wait::{Wait, WaitMode};

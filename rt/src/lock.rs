@@ -236,6 +236,12 @@ pub struct LockReport {
     pub abs_error_ns: [u64; 6],
     /// Largest step of a release away from `previous + period` [ns] (at most the bound).
     pub max_step_ns: u64,
+    /// How long before the lock's release the wait ended at the end, as learned
+    /// ([`WakeLead`]) [ns].
+    pub lead_ns: u64,
+    /// Locked releases whose wait ended before their state came, so that the state's arrival
+    /// released the cycle (what the lead is for).
+    pub released_by_state: u64,
 }
 
 /// The phase lock.
@@ -411,6 +417,12 @@ impl PhaseLock {
         self.in_window = 0;
     }
 
+    /// Counts a locked release whose wait ended before its state came (the state's arrival
+    /// then released the cycle).
+    pub fn note_released_by_state(&mut self) {
+        self.report.released_by_state += 1;
+    }
+
     /// Counts a late state waited for at a locked release: `waited_ns` long, and whether it
     /// came within the grace time.
     pub fn note_late(&mut self, waited_ns: u64, came: bool) {
@@ -445,6 +457,97 @@ impl PhaseLock {
         r.plant_offset_ppm = self.plant_offset_ppm();
         r.abs_error_ns = self.errors.percentiles().as_array();
         r
+    }
+}
+
+/// Quantile of "when the wake would come after the state" that the lead covers: the wait
+/// ends before the state in this share of the releases (then the state's own arrival
+/// releases the cycle), and after it in the rest (then the cycle starts at once).
+pub const LEAD_QUANTILE: f64 = 0.99;
+
+/// Added to the learned quantile [ns]: the state's transport and the reading of the clock.
+pub const LEAD_GUARD_NS: u64 = 5_000;
+
+/// Width of one bin of the lead's histogram [ns].
+const LEAD_BIN_NS: u64 = 2_000;
+
+/// Bins of the lead's histogram: 0 to 512 us (a lead beyond a quarter period is refused
+/// anyway).
+const LEAD_BINS: usize = 256;
+
+/// Observations after which the lead's histogram halves (its memory: about twice this many
+/// releases, so it follows a host whose latency changes within seconds).
+const LEAD_HALF_LIFE: u32 = 512;
+
+/// The learned lead of a locked release: how long before the lock's release the wait for it
+/// ends, so that the loop is awake before the state arrives and the state itself (its event,
+/// or the poll of its subscriber) releases the cycle.
+///
+/// A fixed `margin` after the state makes every release pay the margin plus the wake-up
+/// latency of the sleep on top of the state's arrival. The lead learns instead, per release,
+/// `x = (wake - stamp) + lead_used`: how far after the state's stamp the wake would have come
+/// with no lead. That is the arrival's jitter against the lock's phase (the plant's own
+/// wake-up) plus this loop's wake-up latency, both measured. The lead is the
+/// [`LEAD_QUANTILE`] of `x` plus [`LEAD_GUARD_NS`], bounded by `max_ns`. A decaying histogram
+/// (fixed bins, halved every [`LEAD_HALF_LIFE`] observations) holds it: allocation-free after
+/// `new`, and constant time per release.
+#[derive(Debug, Clone)]
+pub struct WakeLead {
+    bins: [u32; LEAD_BINS],
+    total: u32,
+    seen: u32,
+    max_ns: u64,
+    lead_ns: u64,
+}
+
+impl WakeLead {
+    /// A lead of 0 until the first observations, never beyond `max_ns`.
+    pub fn new(max_ns: u64) -> WakeLead {
+        WakeLead {
+            bins: [0; LEAD_BINS],
+            total: 0,
+            seen: 0,
+            max_ns,
+            lead_ns: 0,
+        }
+    }
+
+    /// The lead to use for the next release [ns].
+    pub fn lead_ns(&self) -> u64 {
+        self.lead_ns
+    }
+
+    /// One release that took a new state: it woke `woke_after_stamp_ns` after the state's
+    /// stamp (negative: before it) with a lead of `lead_used_ns`.
+    pub fn observe(&mut self, woke_after_stamp_ns: i64, lead_used_ns: u64) {
+        let x = woke_after_stamp_ns
+            .saturating_add(lead_used_ns as i64)
+            .max(0) as u64;
+        let bin = ((x / LEAD_BIN_NS) as usize).min(LEAD_BINS - 1);
+        self.bins[bin] += 1;
+        self.total += 1;
+        self.seen += 1;
+        if self.seen >= LEAD_HALF_LIFE {
+            self.seen = 0;
+            self.total = 0;
+            for b in &mut self.bins {
+                *b >>= 1;
+                self.total += *b;
+            }
+        }
+        let want = (f64::from(self.total) * LEAD_QUANTILE).ceil() as u32;
+        let mut sum = 0;
+        let mut q_bin = LEAD_BINS - 1;
+        for (i, b) in self.bins.iter().enumerate() {
+            sum += b;
+            if sum >= want.max(1) {
+                q_bin = i;
+                break;
+            }
+        }
+        // The bin's upper edge: the quantile is covered, not split.
+        let q_ns = (q_bin as u64 + 1) * LEAD_BIN_NS;
+        self.lead_ns = (q_ns + LEAD_GUARD_NS).min(self.max_ns);
     }
 }
 
@@ -694,5 +797,54 @@ mod tests {
             })
             .contains("raise slew_us")
         );
+    }
+
+    #[test]
+    fn the_lead_wakes_the_loop_before_the_state_in_most_releases_and_follows_the_host() {
+        // The state comes 0-40 us after the lock's phase (the plant's wake-up), the loop wakes
+        // 10-70 us after its target (its own): x = wake-up - arrival, -30 to 70 us.
+        let mut rng = Rng(11);
+        let mut lead = WakeLead::new(250_000);
+        let mut early = 0;
+        for i in 0..10_000 {
+            let arrive = (rng.next() * 40_000.0) as i64;
+            let wake = (10_000.0 + rng.next() * 60_000.0) as i64 - lead.lead_ns() as i64;
+            if i >= 2_000 && wake < arrive {
+                early += 1;
+            }
+            lead.observe(wake - arrive, lead.lead_ns());
+        }
+        // About the quantile (99 %) woke before the state; and the lead is not wasteful: its
+        // q99 is 63.1 us, the largest x 70 us.
+        assert!(
+            early >= 7_800,
+            "{early} of 8000 releases woke before the state"
+        );
+        let l = lead.lead_ns();
+        assert!((63_000..=77_000).contains(&l), "lead {l} ns");
+        // The host gets quieter (x 5-15 us): the lead follows within a few thousand releases.
+        for _ in 0..4_000 {
+            let x = (5_000.0 + rng.next() * 10_000.0) as i64;
+            lead.observe(x - lead.lead_ns() as i64, lead.lead_ns());
+        }
+        let l = lead.lead_ns();
+        assert!((15_000..=25_000).contains(&l), "lead {l} ns");
+    }
+
+    #[test]
+    fn the_lead_is_bounded_and_a_wake_long_before_the_state_counts_as_none() {
+        let mut lead = WakeLead::new(100_000);
+        assert_eq!(lead.lead_ns(), 0, "nothing learned: no lead");
+        for _ in 0..1_000 {
+            lead.observe(900_000, 0);
+        }
+        assert_eq!(lead.lead_ns(), 100_000, "the bound");
+        let mut lead = WakeLead::new(100_000);
+        for _ in 0..1_000 {
+            lead.observe(-50_000, 10_000);
+        }
+        // Woke 50 us before the state with 10 us of lead: x < 0, no lead needed beyond the
+        // guard and one bin.
+        assert_eq!(lead.lead_ns(), LEAD_BIN_NS + LEAD_GUARD_NS);
     }
 }

@@ -437,6 +437,23 @@ pub fn table(s: &Summary) -> String {
         c.safe_entries,
         c.saturated + c.rate_limited + c.non_finite_torques
     ));
+    if let Some(pl) = &s.plant {
+        // Which tick ran and the latency it gave, in one line (the rows below have the rest).
+        let lock = c.lock.as_ref().map_or(String::new(), |l| {
+            format!(
+                " (phase-locked in {:.1} % of {} releases, wake-up lead {:.0} us)",
+                100.0 * l.locked_releases as f64 / l.releases.max(1) as f64,
+                l.releases,
+                us(l.lead_ns)
+            )
+        });
+        out.push_str(&format!(
+            "    tick {}: end to end p50 {:.1} us, p99 {:.1} us{lock}\n",
+            s.tick,
+            us(pl.end_to_end.p50_ns),
+            us(pl.end_to_end.p99_ns)
+        ));
+    }
     out.push_str(&format!(
         "  {:<22} {:>9} {:>9} {:>9} {:>9} {:>9}  [us]\n",
         "timing", "min", "p50", "p99", "p99.9", "max"

@@ -18,7 +18,13 @@ const PERIOD_NS: u64 = 1_000_000;
 /// The paper scenario, 12 s long, with `tick` and the plant's clock `ppm` fast.
 fn scenario(sb: &Sandbox, tick: &str, ppm: f64) -> PathBuf {
     let text = edit(&paper_scenario(), "duration_s = 6.0", "duration_s = 12.0");
-    let text = edit(&text, "tick = \"timer\"", &format!("tick = \"{tick}\""));
+    // Whatever tick the shipped scenario has: the first `tick = ` line is [controller]'s.
+    let shipped = text
+        .lines()
+        .find(|l| l.starts_with("tick = "))
+        .expect("the paper scenario names its tick")
+        .to_string();
+    let text = edit(&text, &shipped, &format!("tick = \"{tick}\""));
     let text = edit(
         &text,
         "substeps = 10",
@@ -141,6 +147,16 @@ fn locked_tick_holds_a_plant_whose_clock_runs_100_ppm_fast() {
         unanswered <= late + r.plant.deadline_misses,
         "{unanswered} states unanswered, but only {late} + {} (the plant's late periods) are explained",
         r.plant.deadline_misses
+    );
+    // The learned lead: the loop was awake before its state in most locked releases, so that
+    // the state's arrival released the cycle (the lead covers about 99 % of the measured
+    // lateness of the wake-ups against the states; half leaves room for a loaded host).
+    assert!(
+        lock.lead_ns > 0 && lock.released_by_state * 2 >= lock.locked_releases,
+        "released by the state in only {} of {} locked releases (lead {} us)",
+        lock.released_by_state,
+        lock.locked_releases,
+        lock.lead_ns / 1000
     );
     // The phase held: the state a cycle uses is fresh, not anywhere in the period (a free
     // clock drifts through the whole period in these 12 s; see the next test).

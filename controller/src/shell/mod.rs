@@ -549,7 +549,7 @@ impl<'a> ControllerLoop<'a> {
         };
         if let Some(l) = &summary.lock {
             info!(
-                "phase lock: {:?} at the end, locked in {} of {} releases (first after {}), {} lost; plant clock {:+.1} ppm; late states waited for {} (missed {}), |phase error| p99 {} us",
+                "phase lock: {:?} at the end, locked in {} of {} releases (first after {}), {} lost; plant clock {:+.1} ppm; late states waited for {} (missed {}), |phase error| p99 {} us, wake-up lead {} us",
                 l.state,
                 l.locked_releases,
                 l.releases,
@@ -559,7 +559,8 @@ impl<'a> ControllerLoop<'a> {
                 l.plant_offset_ppm,
                 l.late_waited,
                 l.late_missed,
-                l.abs_error_ns[3] / 1000
+                l.abs_error_ns[3] / 1000,
+                l.lead_ns / 1000
             );
         }
         self.logger.finish();

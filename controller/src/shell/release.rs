@@ -11,15 +11,21 @@
 //! The locked tick ([`tdyn_rt::lock`] has the law): at each release of its clock it takes the
 //! newest state, and measures the phase from the state's stamp; the lock then moves the next
 //! release by at most its step bound, so that releases come `margin` after the states. Once
-//! locked, a state not there at the release is waited for up to `grace`; the cycle then
-//! starts when it comes (its scheduled and actual release both move by the wait, so that
-//! wake-up latency stays the clock's own lateness and compute stays the work), or, when it
-//! does not come, with the state before.
+//! locked, the wait ends a learned lead before the lock's release ([`tdyn_rt::WakeLead`]:
+//! the measured lateness of this loop's wake-ups against the measured arrival of the
+//! states), so that the loop is usually awake before the state comes; a state not there yet
+//! is then waited for (its event for `sleep`, a poll of the subscriber for `hybrid` and
+//! `spin`) up to `grace` past the lock's release, and the cycle starts when it comes (its
+//! scheduled and actual release both move by the wait, so that wake-up latency stays the
+//! clock's own lateness and compute stays the work), or, when it does not come, with the
+//! state before.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use tdyn_rt::{LockConfig, LockReport, Periodic, PhaseLock, Wait, WaitMode, monotonic_ns};
+use tdyn_rt::{
+    LockConfig, LockReport, Periodic, PhaseLock, Wait, WaitMode, WakeLead, monotonic_ns,
+};
 
 use super::ports::Ports;
 use crate::core::types::StateSample;
@@ -72,6 +78,8 @@ pub enum ReleaseSource {
         wait: Wait,
         /// The phase lock.
         lock: PhaseLock,
+        /// How long before the lock's release the wait ends (learned).
+        lead: WakeLead,
         /// The last state taken (seq, stamp): a repeat of it is no new state.
         last: Option<(u64, u64)>,
     },
@@ -117,6 +125,7 @@ impl ReleaseSource {
             clock: Periodic::starting_at(first_ns, cfg.period_ns),
             wait,
             lock,
+            lead: WakeLead::new(cfg.period_ns / 4),
             last: Some((first.seq, first.stamp_ns)),
         }
     }
@@ -152,7 +161,10 @@ impl ReleaseSource {
     /// loop only (copies a small struct).
     pub fn lock_report(&self) -> Option<LockReport> {
         match self {
-            ReleaseSource::Locked { lock, .. } => Some(lock.report()),
+            ReleaseSource::Locked { lock, lead, .. } => Some(LockReport {
+                lead_ns: lead.lead_ns(),
+                ..lock.report()
+            }),
             _ => None,
         }
     }
@@ -182,31 +194,61 @@ impl ReleaseSource {
                 clock,
                 wait,
                 lock,
+                lead,
                 last,
             } => {
+                if wait.mode != WaitMode::Sleep {
+                    // As for the state tick: polling never consumes the state's events.
+                    ports.wait_state(Duration::ZERO);
+                }
+                let waits = lock.waits_for_late_states();
+                let ahead_ns = if waits { lead.lead_ns() } else { 0 };
                 let r = loop {
-                    if let Some(r) = clock.wait_with(wait) {
+                    if let Some(r) = clock.wait_ahead_with(wait, ahead_ns) {
                         break r;
                     }
                     if stop.load(Ordering::Relaxed) {
                         return None;
                     }
                 };
+                // The lock's own release; the wait ended `ahead_ns` before it.
+                let release_ns = r.scheduled_ns + ahead_ns;
+                let cfg = *lock.config();
+                // A state stamped half a period or more before this release's expected one
+                // belongs to the period before (it came too late for its own release): this
+                // period's is still to come, so it is waited for as if none had been there,
+                // and the older one used only if it does not come.
+                let expected_stamp_ns = release_ns.saturating_sub(cfg.margin_ns);
+                let this_period =
+                    |s: &StateSample| s.stamp_ns + cfg.period_ns / 2 >= expected_stamp_ns;
                 let mut state = take_new(ports, last);
                 let mut moved_ns = 0;
-                if state.is_none() && lock.waits_for_late_states() {
-                    let until_ns = r.scheduled_ns + lock.config().grace_ns;
-                    state = wait_for_new(ports, last, until_ns, wait.mode, stop);
+                if waits && !state.as_ref().is_some_and(this_period) {
+                    let older = state;
+                    let seen = older.map(|s| (s.seq, s.stamp_ns)).or(*last);
+                    let until_ns = release_ns + cfg.grace_ns;
+                    let newer = wait_for_new(ports, &seen, until_ns, wait.mode, stop);
                     let found_ns = monotonic_ns();
-                    lock.note_late(found_ns.saturating_sub(r.actual_ns), state.is_some());
-                    if state.is_some() {
-                        moved_ns = found_ns.saturating_sub(r.actual_ns);
+                    // Late: not there by the lock's release (waiting before it is the plan).
+                    if newer.is_none() || found_ns > release_ns {
+                        lock.note_late(found_ns.saturating_sub(release_ns), newer.is_some());
                     }
+                    if newer.is_some() {
+                        moved_ns = found_ns.saturating_sub(r.actual_ns);
+                        lock.note_released_by_state();
+                    }
+                    state = newer.or(older);
                 }
                 if let Some(s) = &state {
                     *last = Some((s.seq, s.stamp_ns));
+                    // When the wake came against this state (a stamp from long ago, e.g. a
+                    // state left over from a missed period, says nothing about it).
+                    let woke_after = r.actual_ns as i64 - s.stamp_ns as i64;
+                    if this_period(s) && woke_after.unsigned_abs() < cfg.period_ns / 2 {
+                        lead.observe(woke_after, ahead_ns);
+                    }
                 }
-                let step = lock.update(r.scheduled_ns, state.as_ref().map(|s| s.stamp_ns));
+                let step = lock.update(release_ns, state.as_ref().map(|s| s.stamp_ns));
                 clock.shift_next(step);
                 Some(Released {
                     scheduled_ns: r.scheduled_ns + moved_ns,
@@ -226,6 +268,11 @@ impl ReleaseSource {
                 pending,
                 last,
             } => {
+                if !*lockstep && wait.mode != WaitMode::Sleep {
+                    // A polling wait never consumes the state's events: drop them now, after
+                    // the cycle before (off the latency path), so that they never pile up.
+                    ports.wait_state(Duration::ZERO);
+                }
                 let t0 = monotonic_ns();
                 let mut got = pending.take();
                 while got.is_none() {
