@@ -22,6 +22,7 @@
 
 pub mod cyclictest;
 pub mod dist;
+pub mod law_part;
 pub mod machine;
 pub mod modes;
 pub mod procfs;
@@ -72,7 +73,7 @@ pub struct BenchArgs {
     pub load: bool,
     /// The real loop's modes, each `tick` or `tick+wait` (ticks: state, timer, locked; waits:
     /// sleep, hybrid, spin): each slice runs cyclictest, then every mode for the slice's
-    /// length [default: state,timer,locked,locked+hybrid,locked+spin].
+    /// length [default: state,locked,locked+hybrid,state+spin,timer].
     #[arg(long, value_delimiter = ',', conflicts_with = "tick")]
     pub modes: Vec<LoopMode>,
     /// Only this tick, sleeping (the same as `--modes <tick>`).
@@ -678,6 +679,9 @@ fn run_part(ctx: &PartContext, load: Option<String>) -> PartReport {
         }
     }
     part.steal_percent_whole = whole.percent();
+    if !args.skip_loop && !stopped() {
+        part.law_step = law_part::measure(200);
+    }
     part.finish();
     part
 }

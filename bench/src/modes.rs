@@ -15,15 +15,25 @@ pub struct LoopMode {
 }
 
 impl LoopMode {
-    /// The modes of a default run: the state tick, the free timer, the phase-locked timer
-    /// sleeping, and the phase-locked timer with the hybrid and the spinning tail.
+    /// The modes of a default run: the state tick sleeping (the reference of the ratios),
+    /// the phase-locked timer sleeping and with the hybrid tail, the state tick spinning on
+    /// its subscriber (isolated cores), and the free timer.
     pub const DEFAULT: [LoopMode; 5] = [
         LoopMode::new(Tick::State, WaitMode::Sleep),
-        LoopMode::new(Tick::Timer, WaitMode::Sleep),
         LoopMode::new(Tick::Locked, WaitMode::Sleep),
         LoopMode::new(Tick::Locked, WaitMode::Hybrid),
-        LoopMode::new(Tick::Locked, WaitMode::Spin),
+        LoopMode::new(Tick::State, WaitMode::Spin),
+        LoopMode::new(Tick::Timer, WaitMode::Sleep),
     ];
+
+    /// The mode the README's main command runs: the tick and wait of the built-in paper
+    /// scenario (`tdyn run` with no `--scenario`).
+    pub fn shipped() -> Option<LoopMode> {
+        let c =
+            tdyn_controller::Validated::from_text("paper", tdyn_controller::config::PAPER_SCENARIO)
+                .ok()?;
+        Some(LoopMode::new(c.raw.tick, c.raw.wait))
+    }
 
     /// A mode.
     pub const fn new(tick: Tick, wait: WaitMode) -> LoopMode {

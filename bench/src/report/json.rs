@@ -70,7 +70,7 @@ mod tests {
         );
         assert_eq!(
             v["modes"],
-            serde_json::json!(["state", "timer", "locked", "locked+hybrid", "locked+spin"])
+            serde_json::json!(["state", "locked", "locked+hybrid", "state+spin", "timer"])
         );
         assert_eq!(part["slices"][1]["cyclictest"]["p999_ns"], 2_000_000);
         assert_eq!(part["priority"]["requested"], 0);

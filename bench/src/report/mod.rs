@@ -4,11 +4,14 @@
 //! - [`table`]: the text for the terminal,
 //! - [`json`]: writing `bench.json`,
 //! - [`plot`]: drawing `latency.png` per part,
-//! - [`verdict`]: the targets, the host warning and the one-paragraph verdict.
+//! - [`verdict`]: the targets, the host warning and the one-paragraph verdict;
+//! - [`compare`]: every mode against the state tick (ratios, spread, CPU), the spinning
+//!   state tick against its floor.
 //!
 //! All figures are kept in nanoseconds (JSON keys end in `_ns`); the terminal shows
 //! microseconds.
 
+pub mod compare;
 pub mod json;
 pub mod plot;
 pub mod table;
@@ -365,6 +368,8 @@ pub struct LockSummary {
     pub abs_error_p99_ns_max: u64,
     /// Largest step of a release away from `previous + period` [ns].
     pub max_step_ns: u64,
+    /// The learned wake-up lead at the end of each slice [ns].
+    pub lead_ns: Option<Spread>,
 }
 
 impl LockSummary {
@@ -406,6 +411,12 @@ impl LockSummary {
             plant_offset_ppm: Spread::of(&ppm),
             abs_error_p99_ns_max: reports.iter().map(|r| r.abs_error_ns[3]).max().unwrap_or(0),
             max_step_ns: reports.iter().map(|r| r.max_step_ns).max().unwrap_or(0),
+            lead_ns: Spread::of(
+                &reports
+                    .iter()
+                    .map(|r| r.lead_ns as f64)
+                    .collect::<Vec<f64>>(),
+            ),
         })
     }
 }
@@ -638,6 +649,12 @@ pub struct PartReport {
     pub loops: Vec<LoopPart>,
     /// The locked modes against the state tick and the free timer.
     pub locked_comparisons: Vec<LockedComparison>,
+    /// Every mode against the state tick: end to end, its spread, ratios, CPU.
+    pub mode_comparisons: Vec<compare::ModeComparison>,
+    /// One law step, timed in this process.
+    pub law_step: Option<crate::law_part::LawStep>,
+    /// The spinning state tick against the busy round trip plus the law step.
+    pub spin_floor: Option<compare::SpinFloor>,
     /// The CPUs of the controller loop (and cyclictest) and of the plant loop.
     pub loop_cpus: (Option<usize>, Option<usize>),
     /// cyclictest and the loop's modes, slice by slice.
@@ -666,6 +683,9 @@ impl PartReport {
             rows: Vec::new(),
             loops: Vec::new(),
             locked_comparisons: Vec::new(),
+            mode_comparisons: Vec::new(),
+            law_step: None,
+            spin_floor: None,
             loop_cpus: (None, None),
             slices: Vec::new(),
             steal_percent: BTreeMap::new(),
@@ -724,6 +744,14 @@ impl PartReport {
         }
         self.ratios = Ratios::from_part(&self.rows);
         self.locked_comparisons = LockedComparison::all(&self.loops);
+        self.mode_comparisons = compare::ModeComparison::all(&self.loops, &self.slices);
+        let busy = self
+            .rows
+            .iter()
+            .find(|r| r.key == transport_key(Transport::IoxBusy))
+            .and_then(|r| r.figures)
+            .map(|f| f.p50_ns);
+        self.spin_floor = compare::SpinFloor::of(&self.loops, busy, self.law_step.as_ref());
     }
 
     /// The mode named `mode`.

@@ -128,6 +128,10 @@ impl PartReport {
             }
         }
         s.push_str(&self.render_modes());
+        s.push_str(&super::compare::render(
+            &self.mode_comparisons,
+            self.spin_floor.as_ref(),
+        ));
         s.push_str(&self.render_slices());
         let _ = writeln!(s, "{}", self.render_targets());
         for lp in &self.loops {
@@ -300,6 +304,10 @@ impl PartReport {
                 line(&mut s, &format!("{m} end to end p50"), &|sl| {
                     sl.loop_of(m)
                         .map_or("-".into(), |l| us(l.end_to_end.p50_ns))
+                });
+                line(&mut s, &format!("{m} end to end p99"), &|sl| {
+                    sl.loop_of(m)
+                        .map_or("-".into(), |l| us(l.end_to_end.p99_ns))
                 });
             }
         }
