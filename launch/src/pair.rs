@@ -140,8 +140,47 @@ pub struct Pair {
     last_status: Option<ControllerStatus>,
 }
 
-/// How often the supervisor looks at the children and the status topic.
+/// How often the supervisor looks at the children and the status topic (an exit wakes it at
+/// once, see [`ExitWatch`]).
 const POLL: Duration = Duration::from_millis(5);
+
+/// Wakes a wait at a child's exit: a pidfd (Linux 5.3+) polled with the wait's timeout, so
+/// that the supervisor and the stop of the plant see an exit when it happens, not at the next
+/// poll (a lockstep run's end waited up to a poll for each child). Without pidfds it sleeps
+/// the timeout, as a plain poll would.
+#[derive(Debug)]
+struct ExitWatch(Option<std::os::fd::OwnedFd>);
+
+impl ExitWatch {
+    /// The watch of our own, not yet reaped, child `pid` (so the pid cannot have been reused).
+    fn of(pid: u32) -> ExitWatch {
+        // SAFETY: plain syscall; a non-negative result is a new descriptor we own.
+        let fd = unsafe { libc::syscall(libc::SYS_pidfd_open, pid as libc::pid_t, 0) };
+        ExitWatch((fd >= 0).then(|| {
+            // SAFETY: `fd` was just returned by pidfd_open and nothing else owns it.
+            unsafe { std::os::fd::FromRawFd::from_raw_fd(fd as libc::c_int) }
+        }))
+    }
+
+    /// Waits until the child exits or `timeout` passes.
+    fn wait(&self, timeout: Duration) {
+        let Some(fd) = &self.0 else {
+            std::thread::sleep(timeout);
+            return;
+        };
+        let mut pfd = libc::pollfd {
+            fd: std::os::fd::AsRawFd::as_raw_fd(fd),
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        let ts = libc::timespec {
+            tv_sec: timeout.as_secs() as libc::time_t,
+            tv_nsec: timeout.subsec_nanos() as libc::c_long,
+        };
+        // SAFETY: one valid pollfd and timespec; no signal mask change.
+        unsafe { libc::ppoll(&mut pfd, 1, &ts, core::ptr::null()) };
+    }
+}
 
 fn child_io(output: &ChildOutput) -> Result<(Stdio, Stdio), LaunchError> {
     match output {
@@ -279,6 +318,7 @@ impl Pair {
         let mut plant_failed_first = false;
         let mut stop_deadline: Option<Instant> = None;
         let mut controller_killed = false;
+        let controller_exit = ExitWatch::of(self.controller.pid());
         let controller_status = loop {
             if let Some(st) = self.controller.try_wait() {
                 break Some(st);
@@ -306,13 +346,27 @@ impl Pair {
             if let Some(s) = self.poll_status() {
                 on_status(&s);
             }
-            std::thread::sleep(POLL);
+            controller_exit.wait(POLL);
         };
         // One last look: the final status may have come just before the exit.
         if let Some(s) = self.poll_status() {
             on_status(&s);
         }
-        let plant = self.plant.stop(libc::SIGINT, self.grace);
+        // Asked here and waited for on its pidfd, so that the stop below finds it gone at
+        // once (its own wait polls).
+        let mut grace = self.grace;
+        if self.plant.try_wait().is_none() {
+            let asked = Instant::now();
+            let plant_exit = ExitWatch::of(self.plant.pid());
+            self.plant.signal(libc::SIGINT);
+            plant_exit.wait(self.grace);
+            // What is left of the grace period, for a plant that ignored the signal.
+            grace = self
+                .grace
+                .saturating_sub(asked.elapsed())
+                .max(Duration::from_millis(1));
+        }
+        let plant = self.plant.stop(libc::SIGINT, grace);
         PairExit {
             controller: ControllerExit::from_end(
                 controller_status.map_or(ProcessEnd::Exited(-1), ProcessEnd::from_status),

@@ -321,7 +321,13 @@ pub fn run(args: &RunArgs, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
     });
     // Only the fresh per-run prefix: a prefix the user gave may be shared with others.
     if args.prefix.is_none() {
-        clean_prefix(&plan.bus);
+        // Both ended by themselves: their nodes removed their own files, so the dead-node
+        // sweep (a node of its own, milliseconds) is needed only after a kill or a crash.
+        let clean = exit.controller == ControllerExit::Done
+            && exit.plant == ProcessEnd::Exited(0)
+            && !exit.controller_killed
+            && !exit.plant_killed;
+        clean_prefix(&plan.bus, !clean);
     }
 
     let has_result = !exit.plant_failed_first
@@ -474,8 +480,8 @@ fn run_prefix(pid: u32) -> String {
 /// nodes (a child that had to be killed, or all of them when a `tdyn run` was killed), through
 /// iceoryx2's own dead-node cleanup, then the one `global_mgmt` file per prefix that iceoryx2
 /// leaves in `/dev/shm` even after a clean exit.
-fn clean_prefix(bus: &BusConfig) {
-    if let Ok(b) = Bus::open("tdyn-run-cleanup", bus) {
+fn clean_prefix(bus: &BusConfig, sweep: bool) {
+    if sweep && let Ok(b) = Bus::open("tdyn-run-cleanup", bus) {
         b.cleanup_dead_nodes();
     }
     let mark = bus.file_prefix();
@@ -507,7 +513,7 @@ fn clean_stale_run_prefixes() {
     dead.dedup();
     for pid in dead {
         if let Ok(bus) = BusConfig::new(&run_prefix(pid)) {
-            clean_prefix(&bus);
+            clean_prefix(&bus, true);
         }
     }
 }

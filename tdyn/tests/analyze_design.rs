@@ -772,7 +772,8 @@ fn bounds_by_delay(z: &Value) -> Vec<(u64, f64)> {
 /// study option; the effective mass is the controller model's at the task's start.
 #[test]
 fn analyze_assumes_the_timings_delay_and_the_arms_effective_mass() {
-    let v = tdyn_json(&["analyze", "--json"]);
+    // The paper scenario ships the locked tick (no delay cycle): the timer's cycle is asked for.
+    let v = tdyn_json(&["analyze", "--json", "--tick", "timer"]);
     let t = &v["timing"];
     assert_eq!(
         (t["plant_clock"].as_str(), t["tick"].as_str()),

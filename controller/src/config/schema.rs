@@ -28,13 +28,14 @@ pub struct ScenarioMeta {
 #[derive(Debug, Clone, Copy, Default, Deserialize, serde::Serialize, PartialEq, Eq)]
 #[serde(rename_all = "lowercase")]
 pub enum Tick {
-    /// Own absolute-deadline clock on CLOCK_MONOTONIC; reads the newest samples.
-    #[default]
+    /// Own absolute-deadline clock on CLOCK_MONOTONIC, free-running; reads the newest samples.
     Timer,
     /// Each new joint_state releases one cycle (the plant owns the clock).
     State,
-    /// Own clock, phase-locked to the plant's states: each release comes `lock.margin_us`
-    /// after the state (a bus's distributed clock).
+    /// Own clock, phase-locked to the plant's states (a bus's distributed clock): it wakes a
+    /// learned lead before `lock.margin_us` after the state's expected arrival, and the state
+    /// releases the cycle. The default of a timed loop (docs/latency.md).
+    #[default]
     Locked,
 }
 

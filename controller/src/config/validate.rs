@@ -927,7 +927,7 @@ mod tests {
             timer.message.contains("1 cycle(s) of torque delay"),
             "{timer}"
         );
-        let state = stiff.replacen("tick = \"timer\"", "tick = \"state\"", 1);
+        let state = stiff.replacen("tick = \"locked\"", "tick = \"state\"", 1);
         assert!(Validated::from_text("s.toml", &state).is_ok());
         let lockstep = stiff.replacen("clock = \"realtime\"", "clock = \"lockstep\"", 1);
         assert!(Validated::from_text("s.toml", &lockstep).is_ok());

@@ -666,10 +666,16 @@ fn tick_for(asked: Tick, found: &Found, service: &str) -> Tick {
     let lockstep = found.lockstep;
     let mut tick = asked;
     if lockstep && tick != Tick::State {
-        warn!(
+        // The locked tick follows the states anyway: only the free timer is worth a warning.
+        let msg = format!(
             "the plant runs in lockstep and waits for each torque; using tick = \"state\" instead of \"{}\"",
             tick.name()
         );
+        if tick == Tick::Locked {
+            info!("{msg}");
+        } else {
+            warn!("{msg}");
+        }
         tick = Tick::State;
     }
     if !found.state_events && tick == Tick::State {
