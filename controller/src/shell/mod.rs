@@ -566,7 +566,7 @@ impl<'a> ControllerLoop<'a> {
         };
         if let Some(l) = &summary.lock {
             info!(
-                "phase lock: {:?} at the end, locked in {} of {} releases (first after {}), {} lost; plant clock {:+.1} ppm; late states waited for {} (missed {}), |phase error| p99 {} us",
+                "phase lock: {:?} at the end, locked in {} of {} releases (first after {}), {} lost; plant clock {:+.1} ppm; late states waited for {} (missed {}), |phase error| p99 {} us, wake-up lead {} us",
                 l.state,
                 l.locked_releases,
                 l.releases,
@@ -576,7 +576,8 @@ impl<'a> ControllerLoop<'a> {
                 l.plant_offset_ppm,
                 l.late_waited,
                 l.late_missed,
-                l.abs_error_ns[3] / 1000
+                l.abs_error_ns[3] / 1000,
+                l.lead_ns / 1000
             );
         }
         self.logger.finish();
@@ -682,10 +683,16 @@ fn tick_for(asked: Tick, found: &Found, service: &str) -> Tick {
     let lockstep = found.lockstep;
     let mut tick = asked;
     if lockstep && tick != Tick::State {
-        warn!(
+        // The locked tick follows the states anyway: only the free timer is worth a warning.
+        let msg = format!(
             "the plant runs in lockstep and waits for each torque; using tick = \"state\" instead of \"{}\"",
             tick.name()
         );
+        if tick == Tick::Locked {
+            info!("{msg}");
+        } else {
+            warn!("{msg}");
+        }
         tick = Tick::State;
     }
     if !found.state_events && tick == Tick::State {
