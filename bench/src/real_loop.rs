@@ -262,6 +262,7 @@ pub fn run_slice(
         output: ChildOutput::File(req.log.clone()),
         stop_grace: Duration::from_secs(5),
         no_rt: false,
+        log_filter: None,
     };
     let pair = Pair::start(&spec)?;
     let mut watch = Watch {

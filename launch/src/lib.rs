@@ -23,5 +23,5 @@ pub use binaries::Binaries;
 pub use child::ChildGuard;
 pub use error::{BadInput, INTERRUPTED_EXIT_CODE, Interrupted};
 pub use exit::{ControllerExit, ProcessEnd};
-pub use pair::{ChildOutput, Pair, PairExit, PairSpec};
+pub use pair::{ChildOutput, LineSink, Pair, PairExit, PairSpec};
 pub use staging::Staging;

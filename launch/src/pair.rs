@@ -19,12 +19,25 @@ use crate::child::ChildGuard;
 use crate::exit::{ControllerExit, ProcessEnd, describe_plant};
 
 /// Where the children's stdout and stderr go.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone)]
 pub enum ChildOutput {
     /// This process's own stdout and stderr.
     Inherit,
     /// Appended to this file (both children, both streams).
     File(PathBuf),
+    /// Each whole line (both children, both streams) handed to this function, from a reader
+    /// thread (a console prints them above its progress line).
+    Lines(LineSink),
+}
+
+/// What receives the children's lines ([`ChildOutput::Lines`]).
+#[derive(Clone)]
+pub struct LineSink(pub std::sync::Arc<dyn Fn(&str) + Send + Sync>);
+
+impl std::fmt::Debug for LineSink {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("LineSink")
+    }
 }
 
 /// Everything the pair is started with.
@@ -50,6 +63,8 @@ pub struct PairSpec {
     pub stop_grace: Duration,
     /// Ask both for no real-time treatment (`--no-rt`: shared machines).
     pub no_rt: bool,
+    /// `RUST_LOG` for both (None: what this process has, else their default `info`).
+    pub log_filter: Option<String>,
 }
 
 /// Starting the pair failed.
@@ -159,6 +174,29 @@ fn child_io(output: &ChildOutput) -> Result<(Stdio, Stdio), LaunchError> {
             };
             Ok((Stdio::from(open()?), Stdio::from(open()?)))
         }
+        ChildOutput::Lines(sink) => {
+            let pipe_error = |source| LaunchError::Log {
+                path: PathBuf::from("(a pipe for the children's lines)"),
+                source,
+            };
+            let (reader, writer) = std::io::pipe().map_err(pipe_error)?;
+            let writer2 = writer.try_clone().map_err(pipe_error)?;
+            let sink = sink.clone();
+            // Ends when every writing end is closed: both children gone.
+            std::thread::Builder::new()
+                .name("tdyn-child-lines".into())
+                .spawn(move || {
+                    use std::io::BufRead;
+                    for line in std::io::BufReader::new(reader).lines() {
+                        match line {
+                            Ok(l) => (sink.0)(&l),
+                            Err(_) => break,
+                        }
+                    }
+                })
+                .map_err(pipe_error)?;
+            Ok((Stdio::from(writer), Stdio::from(writer2)))
+        }
     }
 }
 
@@ -185,6 +223,9 @@ impl Pair {
         if spec.no_rt {
             plant_cmd.arg("--no-rt");
         }
+        if let Some(f) = &spec.log_filter {
+            plant_cmd.env("RUST_LOG", f);
+        }
         let (out, err) = child_io(&spec.output)?;
         plant_cmd.stdout(out).stderr(err);
         let mut plant =
@@ -207,6 +248,9 @@ impl Pair {
         }
         if spec.no_rt {
             ctrl_cmd.arg("--no-rt");
+        }
+        if let Some(f) = &spec.log_filter {
+            ctrl_cmd.env("RUST_LOG", f);
         }
         let (out, err) = match child_io(&spec.output) {
             Ok(io) => io,

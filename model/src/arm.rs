@@ -130,6 +130,13 @@ pub trait Arm: core::fmt::Debug + Send + Sync {
     /// With the kinetic energy `qd^T M qd / 2` it gives the energy a plant without friction
     /// conserves; `gravity_torques` is its gradient.
     fn potential_energy_j(&self, q: &Joints) -> f64;
+    /// Names of the frames of [`Arm::link_poses`], base to tool (a URDF arm: the link each
+    /// joint moves), for viewers (`/tf`).
+    fn link_names(&self) -> &[String];
+    /// World pose of each link a joint moves, base to tool: `out[i]` is `world_from_link_i`,
+    /// the frame of joint `i` moved by `q[i]` (a URDF arm: its child link's frame). Fills the
+    /// first `dof` entries. Not for the 1 kHz loop's needs: for recording and viewing.
+    fn link_poses(&self, q: &Joints, out: &mut [ToolPose; MAX_JOINTS]);
 }
 
 /// A boxed arm is an arm (so a plant or law can pick its arm at run time: `Box<dyn Arm>`).
@@ -154,5 +161,11 @@ impl<A: Arm + ?Sized> Arm for Box<A> {
     }
     fn potential_energy_j(&self, q: &Joints) -> f64 {
         (**self).potential_energy_j(q)
+    }
+    fn link_names(&self) -> &[String] {
+        (**self).link_names()
+    }
+    fn link_poses(&self, q: &Joints, out: &mut [ToolPose; MAX_JOINTS]) {
+        (**self).link_poses(q, out)
     }
 }

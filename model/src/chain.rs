@@ -208,6 +208,17 @@ impl Chain {
         self.frames(q).tool
     }
 
+    /// `world_from_body` of each body (its joint frame moved by `q`), in `out[..dof]`.
+    pub fn link_poses(&self, q: &Joints, out: &mut [ToolPose; MAX_JOINTS]) {
+        let f = self.frames(q);
+        for (i, o) in out.iter_mut().enumerate().take(self.dof) {
+            *o = ToolPose {
+                position_m: f.pos[i],
+                rotation: f.rot[i],
+            };
+        }
+    }
+
     pub fn terms(&self, q: &Joints, qd: &Joints) -> ArmTerms {
         let n = self.dof;
         let f = self.frames(q);

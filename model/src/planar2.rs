@@ -418,6 +418,8 @@ impl Manipulator<2> for TwoLinkPlanar {
 /// Joint names of the planar arm as an [`crate::arm::Arm`], those of `models/paper_two_link/two_link.urdf`.
 static PLANAR_JOINT_NAMES: LazyLock<[String; 2]> =
     LazyLock::new(|| ["joint1".to_string(), "joint2".to_string()]);
+static PLANAR_LINK_NAMES: LazyLock<[String; 2]> =
+    LazyLock::new(|| ["link1".to_string(), "link2".to_string()]);
 
 /// Rotation about world `x` by `angle_rad` (the planar arm's joints turn +y towards +z).
 fn rot_x(angle_rad: f64) -> Matrix3<f64> {
@@ -495,6 +497,24 @@ impl crate::arm::Arm for TwoLinkPlanar {
 
     fn potential_energy_j(&self, q: &Joints) -> f64 {
         self.energy(&planar(q), &JointVec::<2>::zeros())
+    }
+
+    fn link_names(&self) -> &[String] {
+        &PLANAR_LINK_NAMES[..]
+    }
+
+    /// Link 1 turns about x at the origin; link 2 at the elbow, `l1` along link 1's +y.
+    fn link_poses(&self, q: &Joints, out: &mut [ToolPose; MAX_JOINTS]) {
+        let l1 = self.params.link_length_m[0];
+        let (s1, c1) = q[0].sin_cos();
+        out[0] = ToolPose {
+            position_m: Vector3::zeros(),
+            rotation: rot_x(q[0]),
+        };
+        out[1] = ToolPose {
+            position_m: Vector3::new(0.0, l1 * c1, l1 * s1),
+            rotation: rot_x(q[0] + q[1]),
+        };
     }
 }
 

@@ -796,4 +796,12 @@ impl Arm for UrdfArm {
     fn potential_energy_j(&self, q: &Joints) -> f64 {
         self.chain.potential_energy_j(q)
     }
+
+    fn link_names(&self) -> &[String] {
+        &self.body_links
+    }
+
+    fn link_poses(&self, q: &Joints, out: &mut [ToolPose; MAX_JOINTS]) {
+        self.chain.link_poses(q, out)
+    }
 }

@@ -493,3 +493,54 @@ fn zero_axis_and_reversed_limits_are_refused() {
         "{msg}"
     );
 }
+
+#[test]
+fn link_poses_of_the_paper_urdf_and_the_closed_form_arm_agree_and_carry_the_tool() {
+    let urdf = load("models/paper_two_link/two_link.urdf", "base", "tip");
+    let planar = TwoLinkPlanar::new(TwoLinkParams::paper()).unwrap();
+    assert_eq!(urdf.link_names(), Arm::link_names(&planar));
+    let l2 = TwoLinkParams::paper().link_length_m[1];
+    let mut a = [tdyn_model::ToolPose::identity(); MAX_JOINTS];
+    let mut b = a;
+    for (q, _) in states(2, 100) {
+        urdf.link_poses(&q, &mut a);
+        planar.link_poses(&q, &mut b);
+        for i in 0..2 {
+            assert!(
+                (a[i].position_m - b[i].position_m).norm() < 1e-12,
+                "link {i} at {q:?}"
+            );
+        }
+        // The tool lies l2 along link 2's own y axis (the closed form's link direction).
+        let tip = b[1].position_m + b[1].rotation * Vector3::new(0.0, l2, 0.0);
+        assert!((tip - Arm::tool_pose(&planar, &q).position_m).norm() < 1e-12);
+    }
+}
+
+#[test]
+fn the_tool_is_fixed_in_the_last_link_of_the_panda() {
+    let arm = panda();
+    assert_eq!(arm.link_names().len(), arm.dof());
+    let mut poses = [tdyn_model::ToolPose::identity(); MAX_JOINTS];
+    let mut offset: Option<(Vector3<f64>, Matrix3<f64>)> = None;
+    for (q, _) in states(arm.dof(), 50) {
+        arm.link_poses(&q, &mut poses);
+        let last = poses[arm.dof() - 1];
+        let tool = arm.tool_pose(&q);
+        let here = (
+            last.rotation.transpose() * (tool.position_m - last.position_m),
+            last.rotation.transpose() * tool.rotation,
+        );
+        match &offset {
+            None => offset = Some(here),
+            Some((p, r)) => {
+                assert!((here.0 - p).norm() < 1e-12, "tool offset moved at {q:?}");
+                assert!((here.1 - r).norm() < 1e-12, "tool rotation moved at {q:?}");
+            }
+        }
+        // Every link is a rotation (orthonormal, det 1).
+        for p in &poses[..arm.dof()] {
+            assert!((p.rotation.transpose() * p.rotation - Matrix3::identity()).norm() < 1e-12);
+        }
+    }
+}

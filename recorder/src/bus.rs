@@ -14,7 +14,7 @@
 //! slows a publisher; the controller's own subscribers keep their small buffers.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -135,6 +135,7 @@ pub struct Recorder {
     drain: Option<JoinHandle<Result<f64, String>>>,
     writer: Option<JoinHandle<Result<RecordingSummary, RecordError>>>,
     progress: Arc<std::sync::Mutex<[TopicCounts; 6]>>,
+    received: Arc<AtomicU64>,
     live_port: Option<u16>,
     started: Instant,
 }
@@ -149,12 +150,14 @@ impl Recorder {
         let live_port = recording.live_port();
         let stop = Arc::new(AtomicBool::new(false));
         let progress = Arc::new(std::sync::Mutex::new([TopicCounts::default(); 6]));
+        let received = Arc::new(AtomicU64::new(0));
         let (tx, rx) = mpsc::channel::<Batch>();
         let (ready_tx, ready_rx) = mpsc::channel::<Result<(), RecordError>>();
         let started = Instant::now();
 
         let cfg = bus.clone();
         let stop_d = stop.clone();
+        let received_d = received.clone();
         let fifo = opts.lockstep_drain_fifo;
         let drain = std::thread::Builder::new()
             .name("tdyn-rec-drain".into())
@@ -181,6 +184,7 @@ impl Recorder {
                     let mut batch = Batch::default();
                     let fill = subs.drain(&mut batch).map_err(|e| e.to_string())?;
                     period = next_period(fill, &mut calm, period);
+                    received_d.fetch_add(batch.samples.len() as u64, Ordering::Relaxed);
                     if !batch.samples.is_empty() && tx.send(batch).is_err() {
                         return Err("the writer thread ended early".into());
                     }
@@ -203,6 +207,7 @@ impl Recorder {
             drain: Some(drain),
             writer: Some(writer),
             progress,
+            received,
             live_port,
             started,
         };
@@ -226,6 +231,12 @@ impl Recorder {
     /// Counts per topic written so far (for a progress line).
     pub fn progress(&self) -> [TopicCounts; 6] {
         *self.progress.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Samples of any topic received so far (at once, unlike [`Recorder::progress`]): zero
+    /// means no process publishes on the prefix.
+    pub fn received(&self) -> u64 {
+        self.received.load(Ordering::Relaxed)
     }
 
     /// The live server's port, when it runs.

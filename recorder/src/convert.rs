@@ -102,17 +102,19 @@ fn record_metadata(rec: &RunRecord, source: &Path) -> BTreeMap<String, String> {
     ])
 }
 
-/// Converts the record at `input` into a new MCAP file at `out`. `joint_names` as for a
-/// recording. Returns what was written.
+/// Converts the record at `input` into a new MCAP file at `out`. `joint_names` and `arm` as
+/// for a recording. Returns what was written.
 pub fn convert(
     input: &Path,
     out: &Path,
     joint_names: &[String],
+    arm: Option<crate::ArmModel>,
 ) -> Result<RecordingSummary, RecordError> {
     let rec = RunRecord::read(input)?;
     let mut opts = RecordingOptions {
         out: Some(out.to_path_buf()),
         joint_names: joint_names.to_vec(),
+        arm,
         metadata: record_metadata(&rec, input),
         ..RecordingOptions::default()
     };

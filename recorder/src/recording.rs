@@ -17,6 +17,7 @@ use tdyn_protocol::{
     plant_flags,
 };
 
+use crate::scene::{self, ArmModel, Events};
 use crate::schema::{self, CHANNELS};
 use crate::seq::{Seen, SeqTracker, TopicCounts};
 
@@ -155,8 +156,11 @@ pub struct RecordingOptions {
     pub out: Option<PathBuf>,
     /// Serve the Foxglove WebSocket protocol there.
     pub live: Option<LiveAddr>,
-    /// Joint names for `/joint_states` (default `q1`, `q2`, ...).
+    /// Joint names for `/joint_states` (default: the arm's, else `q1`, `q2`, ...).
     pub joint_names: Vec<String>,
+    /// The arm's model and task axes: with it the recording has `/tf`, `/robot` and the tool's
+    /// poses ([`crate::scene`]).
+    pub arm: Option<ArmModel>,
     /// Key-value pairs for the file's `tdyn` metadata record (prefix, scenario, axes...).
     pub metadata: BTreeMap<String, String>,
     /// The robot runs in lockstep (faster than real time, nothing real time to protect):
@@ -174,12 +178,16 @@ pub struct RecordingSummary {
     pub file_bytes: u64,
     /// Counts per topic, by iceoryx2 topic name (see [`TOPICS`]).
     pub topics: BTreeMap<String, TopicCounts>,
-    /// Messages written in all (the two joint channels count once).
+    /// Messages written per channel (every channel, `/joint_states` included).
+    pub channels: BTreeMap<String, u64>,
+    /// Messages written in all channels.
     pub messages: u64,
     /// Samples the recorder lost in all (sum of the topics' gaps).
     pub gaps: u64,
     /// Seqs the publishers skipped in all (not sent, so not missing from the file).
     pub skipped: u64,
+    /// Messages the live view could not send to a client that fell behind (its queue full).
+    pub live_dropped: u64,
     /// Wall time from the first subscription to the close [s].
     pub wall_s: f64,
     /// CPU time of the recorder's own threads (drain and writer) [s].
@@ -195,7 +203,26 @@ pub const FLUSH_EVERY_S: f64 = 1.0;
 struct Channels {
     joint_states: Channel<foxglove::messages::JointStates>,
     json: [Arc<RawChannel>; 6],
+    log: Channel<foxglove::messages::Log>,
+    scene: Option<SceneChannels>,
 }
+
+/// The channels drawn from the arm's model.
+struct SceneChannels {
+    model: ArmModel,
+    tf: Channel<foxglove::messages::FrameTransforms>,
+    robot: Channel<foxglove::messages::SceneUpdate>,
+    tool: Channel<foxglove::messages::PoseInFrame>,
+    setpoint: Channel<foxglove::messages::PoseInFrame>,
+    /// The tool's pose at the newest joint state (what a set-point's orientation is built on).
+    last_tool: Option<tdyn_model::ToolPose>,
+    /// Log time at which `/robot` is written again (every [`ROBOT_EVERY_NS`], so that a viewer
+    /// joining live or seeking in a file finds it).
+    next_robot_ns: u64,
+}
+
+/// Log time between two `/robot` messages [ns].
+const ROBOT_EVERY_NS: u64 = 1_000_000_000;
 
 /// An open recording.
 pub struct Recording {
@@ -203,7 +230,7 @@ pub struct Recording {
     channels: Channels,
     mcap: Option<(PathBuf, McapWriterHandle<BufWriter<File>>)>,
     #[cfg(feature = "live")]
-    live: Option<foxglove::WebSocketServerHandle>,
+    live: Option<crate::live::LiveServer>,
     joint_names: Vec<String>,
     trackers: [SeqTracker; 6],
     /// The plant runs in lockstep (its joint states say so): controller topics are put on
@@ -211,6 +238,9 @@ pub struct Recording {
     lockstep: bool,
     /// Stamp of the newest joint state written.
     last_state_stamp_ns: Option<u64>,
+    /// Messages written per channel (every channel of the recording, from 0).
+    written: BTreeMap<&'static str, u64>,
+    events: Events,
 }
 
 impl std::fmt::Debug for Recording {
@@ -244,18 +274,21 @@ impl Recording {
         };
         #[cfg(feature = "live")]
         let live = match &opts.live {
-            Some(addr) => Some(
-                ctx.websocket_server()
-                    .name(format!("tdyn {}", env!("CARGO_PKG_VERSION")))
-                    .bind(addr.host.clone(), addr.port)
-                    .start_blocking()
-                    .map_err(|e| RecordError::Live {
-                        addr: addr.to_string(),
-                        reason: format!(
-                            "{e}; is the port in use? choose another PORT, or 0 for any free one"
-                        ),
-                    })?,
-            ),
+            Some(addr) => {
+                let server = crate::live::LiveServer::start(
+                    &addr.host,
+                    addr.port,
+                    format!("tdyn {}", env!("CARGO_PKG_VERSION")),
+                )
+                .map_err(|e| RecordError::Live {
+                    addr: addr.to_string(),
+                    reason: format!(
+                        "{e}; is the port in use? choose another PORT, or 0 for any free one"
+                    ),
+                })?;
+                ctx.add_sink(server.sink());
+                Some(server)
+            }
             None => None,
         };
         #[cfg(not(feature = "live"))]
@@ -278,18 +311,48 @@ impl Recording {
                 schema::PLANT_STATUS,
             ]
             .map(|t| json_channel(&ctx, t)),
+            log: ChannelBuilder::new(scene::LOG).context(&ctx).build(),
+            scene: opts.arm.clone().map(|model| SceneChannels {
+                model,
+                tf: ChannelBuilder::new(scene::TF).context(&ctx).build(),
+                robot: ChannelBuilder::new(scene::ROBOT).context(&ctx).build(),
+                tool: ChannelBuilder::new(scene::TOOL_POSE).context(&ctx).build(),
+                setpoint: ChannelBuilder::new(scene::TOOL_POSE_SETPOINT)
+                    .context(&ctx)
+                    .build(),
+                last_tool: None,
+                next_robot_ns: 0,
+            }),
         };
         debug_assert_eq!(CHANNELS.len(), 1 + channels.json.len());
+        let mut written: BTreeMap<&'static str, u64> = CHANNELS.iter().map(|c| (*c, 0)).collect();
+        written.insert(scene::LOG, 0);
+        if channels.scene.is_some() {
+            for c in [
+                scene::TF,
+                scene::ROBOT,
+                scene::TOOL_POSE,
+                scene::TOOL_POSE_SETPOINT,
+            ] {
+                written.insert(c, 0);
+            }
+        }
+        let joint_names = match (&opts.arm, opts.joint_names.is_empty()) {
+            (Some(a), true) => a.arm.joint_names().to_vec(),
+            _ => opts.joint_names.clone(),
+        };
         let rec = Recording {
             ctx,
             channels,
             mcap,
             #[cfg(feature = "live")]
             live,
-            joint_names: opts.joint_names.clone(),
+            joint_names,
             trackers: [SeqTracker::new(); 6],
             lockstep: false,
             last_state_stamp_ns: None,
+            written,
+            events: Events::default(),
         };
         if let Some((path, h)) = &rec.mcap {
             let mut meta = opts.metadata.clone();
@@ -336,7 +399,6 @@ impl Recording {
         if seen == Seen::Repeat {
             return seen;
         }
-        let ch = &self.channels.json;
         match s {
             Sample::JointState(j) => {
                 self.lockstep = j.status & plant_flags::LOCKSTEP != 0;
@@ -344,16 +406,20 @@ impl Recording {
                 self.channels
                     .joint_states
                     .log_with_time(&schema::joint_states(j, &self.joint_names), j.stamp_ns);
-                log_at(&ch[0], &schema::joint_state_json(j), j.stamp_ns);
+                self.count(schema::JOINT_STATES);
+                self.log_json(0, &schema::joint_state_json(j), j.stamp_ns);
+                self.write_scene(j);
+                let event = self.events.on_state(j);
+                self.log_events(event, j.stamp_ns);
             }
-            Sample::Force(f) => log_at(&ch[1], &schema::wrench_json(f), f.stamp_ns),
+            Sample::Force(f) => self.log_json(1, &schema::wrench_json(f), f.stamp_ns),
             Sample::Torque(t) => {
                 let at = if self.lockstep {
                     t.answers_stamp_ns
                 } else {
                     t.stamp_ns
                 };
-                log_at(&ch[2], &schema::joint_torque_json(t), at);
+                self.log_json(2, &schema::joint_torque_json(t), at);
             }
             Sample::Trace(t) => {
                 let at = if self.lockstep {
@@ -361,18 +427,83 @@ impl Recording {
                 } else {
                     t.stamp_ns
                 };
-                log_at(&ch[3], &schema::trace_json(t), at);
+                self.log_json(3, &schema::trace_json(t), at);
+                self.write_setpoint(t, at);
+                let event = self.events.on_trace(t);
+                self.log_events(event, at);
             }
             Sample::ControllerStatus(c) => {
                 let at = self.status_time(c.stamp_ns);
-                log_at(&ch[4], &schema::controller_status_json(c), at);
+                self.log_json(4, &schema::controller_status_json(c), at);
+                let events = self.events.on_controller_status(c);
+                self.log_events(events, at);
             }
             Sample::PlantStatus(p) => {
                 let at = self.status_time(p.stamp_ns);
-                log_at(&ch[5], &schema::plant_status_json(p), at);
+                self.log_json(5, &schema::plant_status_json(p), at);
+                let events = self.events.on_plant_status(p);
+                self.log_events(events, at);
             }
         }
         seen
+    }
+
+    fn count(&mut self, channel: &'static str) {
+        *self.written.entry(channel).or_default() += 1;
+    }
+
+    /// `/tf`, the tool's pose and (every second) `/robot` of joint state `j`.
+    fn write_scene(&mut self, j: &JointState) {
+        let Some(sc) = &mut self.channels.scene else {
+            return;
+        };
+        let mut wrote = Vec::new();
+        if let Some(tf) = sc.model.frame_transforms(j) {
+            sc.tf.log_with_time(&tf, j.stamp_ns);
+            wrote.push(scene::TF);
+        }
+        sc.last_tool = sc.model.tool(j);
+        if let Some(tool) = &sc.last_tool {
+            sc.tool
+                .log_with_time(&scene::pose_in_world(tool, j.stamp_ns), j.stamp_ns);
+            wrote.push(scene::TOOL_POSE);
+        }
+        if j.stamp_ns >= sc.next_robot_ns {
+            sc.robot
+                .log_with_time(&sc.model.robot_scene(j.stamp_ns), j.stamp_ns);
+            sc.next_robot_ns = j.stamp_ns.saturating_add(ROBOT_EVERY_NS);
+            wrote.push(scene::ROBOT);
+        }
+        for c in wrote {
+            self.count(c);
+        }
+    }
+
+    /// The set-point pose of cycle `t`, on the tool's pose at the newest state.
+    fn write_setpoint(&mut self, t: &ControllerTrace, at: u64) {
+        let Some(sc) = &self.channels.scene else {
+            return;
+        };
+        let Some(sp) = sc.last_tool.and_then(|tool| sc.model.setpoint(t, &tool)) else {
+            return;
+        };
+        sc.setpoint
+            .log_with_time(&scene::pose_in_world(&sp, at), at);
+        self.count(scene::TOOL_POSE_SETPOINT);
+    }
+
+    fn log_events(&mut self, events: impl IntoIterator<Item = scene::Event>, at: u64) {
+        for e in events {
+            self.channels.log.log_with_time(&e.to_log(at), at);
+            self.count(scene::LOG);
+        }
+    }
+
+    /// Logs `msg` on JSON channel `i` (of `channels.json`, the CHANNELS after /joint_states)
+    /// and counts it.
+    fn log_json(&mut self, i: usize, msg: &[u8], log_time_ns: u64) {
+        log_at(&self.channels.json[i], msg, log_time_ns);
+        self.count(CHANNELS[1 + i]);
     }
 
     fn status_time(&self, stamp_ns: u64) -> u64 {
@@ -401,9 +532,16 @@ impl Recording {
     /// counts.
     pub fn close(mut self, mut summary: RecordingSummary) -> Result<RecordingSummary, RecordError> {
         fill_counts(&mut summary, &self.counts());
+        summary.channels = self
+            .written
+            .iter()
+            .map(|(c, n)| (c.to_string(), *n))
+            .collect();
+        summary.messages = self.written.values().sum();
         #[cfg(feature = "live")]
         if let Some(live) = self.live.take() {
-            live.stop().wait_blocking();
+            summary.live_dropped = live.dropped();
+            live.stop();
         }
         if let Some((path, h)) = self.mcap.take() {
             let mut meta = BTreeMap::new();
@@ -414,6 +552,10 @@ impl Recording {
                 meta.insert(format!("{name}.repeats"), c.repeats.to_string());
                 meta.insert(format!("{name}.restarts"), c.restarts.to_string());
             }
+            for (channel, n) in &summary.channels {
+                meta.insert(format!("{channel}.messages"), n.to_string());
+            }
+            meta.insert("messages".into(), summary.messages.to_string());
             meta.insert("gaps".into(), summary.gaps.to_string());
             h.write_metadata("tdyn.summary", meta)
                 .map_err(|e| write_error(&path, &e.to_string()))?;
@@ -438,14 +580,14 @@ fn write_error(path: &Path, reason: &str) -> RecordError {
     }
 }
 
-/// Fills the per-topic counts and their totals into `summary`.
+/// Fills the per-topic counts and their gaps and skips into `summary` (the messages per
+/// channel are the recording's own: [`Recording::close`]).
 pub fn fill_counts(summary: &mut RecordingSummary, counts: &[TopicCounts; 6]) {
     summary.topics = TOPICS
         .iter()
         .zip(counts)
         .map(|(n, c)| (n.to_string(), *c))
         .collect();
-    summary.messages = counts.iter().map(|c| c.written).sum();
     summary.gaps = counts.iter().map(|c| c.gaps).sum();
     summary.skipped = counts.iter().map(|c| c.skipped).sum();
 }
@@ -606,6 +748,9 @@ mod tests {
         assert_eq!(summary.topics["joint_state"].repeats, 1);
         assert_eq!(summary.topics["joint_torque"].gaps, 1);
         assert_eq!(summary.gaps, 1);
+        // Every channel counts, /joint_states too.
+        assert_eq!(summary.channels[schema::JOINT_STATES], 2000);
+        assert_eq!(summary.messages, 2000 + 2000 + 1999);
 
         let whole = std::fs::read(&path).unwrap();
         let (msgs, complete) = messages(&whole);

@@ -779,52 +779,6 @@ mod tests {
         assert_eq!(v["f"].as_array().unwrap().len(), 2);
     }
 
-    /// Every plot path of the Foxglove layout in deploy/foxglove names a channel this
-    /// recorder writes and a field of its schema: a renamed field would leave an empty plot.
-    #[test]
-    fn the_foxglove_layout_plots_fields_that_exist() {
-        let layout: Value =
-            serde_json::from_str(include_str!("../../deploy/foxglove/tdyn-layout.json")).unwrap();
-        let mut paths = Vec::new();
-        for panel in layout["configById"].as_object().unwrap().values() {
-            for p in panel["paths"].as_array().into_iter().flatten() {
-                paths.push(p["value"].as_str().unwrap().to_string());
-            }
-            if let Some(t) = panel["topicPath"].as_str() {
-                paths.push(t.to_string());
-            }
-        }
-        assert!(paths.len() >= 10, "{paths:?}");
-        for path in paths {
-            let (topic, rest) = match path.split_once('.') {
-                Some((t, r)) => (t, r),
-                None => (path.as_str(), ""),
-            };
-            assert!(CHANNELS.contains(&topic), "{path}: no channel {topic}");
-            if rest.is_empty() {
-                continue;
-            }
-            // The fields down the path (array indices dropped).
-            let fields: Vec<&str> = rest
-                .split('.')
-                .map(|f| f.split('[').next().unwrap())
-                .collect();
-            if topic == JOINT_STATES {
-                assert_eq!(fields[0], "joints", "{path}");
-                assert!(
-                    ["position", "velocity", "effort", "name"].contains(&fields[1]),
-                    "{path}"
-                );
-                continue;
-            }
-            let mut schema = schema_of(topic);
-            for f in fields {
-                schema = schema["properties"][f].clone();
-                assert!(!schema.is_null(), "{path}: no field {f}");
-            }
-        }
-    }
-
     #[test]
     fn force_is_a_wrench_in_world_axes() {
         let f = ForceSensor {

@@ -16,6 +16,7 @@
 
 mod analyze;
 mod arm_report;
+mod console;
 mod convert;
 mod design;
 mod figures;
@@ -43,45 +44,63 @@ struct Cli {
     command: Cmd,
 }
 
+// Each command's first line is its one-line summary in `tdyn --help`; the paragraphs after
+// the blank line are shown by `tdyn CMD --help` only.
 #[derive(Debug, Subcommand)]
 enum Cmd {
-    /// Start plant-sim and controller as two processes on a scenario, show progress, then
-    /// print the result table and write run.csv, summary.json, force.png, trajectory.png
-    /// (an arm's run also orientation.png, null_space.png).
+    /// Run controller and simulated plant on a scenario; print the result, write the files.
+    ///
+    /// Starts plant-sim and controller as two processes on a scenario, shows progress (on a
+    /// terminal), then prints the result table and writes run.csv, summary.json, force.png,
+    /// trajectory.png (an arm's run also orientation.png, null_space.png).
     /// Exit codes: 0 done, 2 bad input, 3 no plant, 4 bus or peer error, 5 the run ended in
     /// safe mode, 1 anything else.
     Run(run::RunArgs),
-    /// Analyse every axis of a controller config against an environment (paper Secs. 3-4):
-    /// free and contact roots, the sampled loop as it runs (effective mass, the timing's
-    /// delay), tracking mode, sensitivities, the stiffest stable environment; --json for one
-    /// JSON object, --plots DIR for Bode and step PNGs. Exits 3 when a loop is unstable.
+    /// Check the stability of a controller config against an environment.
+    ///
+    /// Analyses every axis (paper Secs. 3-4): free and contact roots, the sampled loop as it
+    /// runs (effective mass, the timing's delay), tracking mode, sensitivities, the stiffest
+    /// stable environment; --json for one JSON object, --plots DIR for Bode and step PNGs.
+    /// Exits 3 when a loop is unstable.
     Analyze(analyze::AnalyzeArgs),
-    /// Design a compensator H(s) by pole placement (paper Sec. 4, Eq. 16) for given gains,
-    /// environment, tracking mode, orders and contact roots; prints the check and the
-    /// [controller.axes.<name>] TOML snippet (--json for machines).
+    /// Design a compensator H(s) by pole placement.
+    ///
+    /// Pole placement (paper Sec. 4, Eq. 16) for given gains, environment, tracking mode,
+    /// orders and contact roots; prints the check and the [controller.axes.<name>] TOML
+    /// snippet (--json for machines).
     Design(design::DesignArgs),
-    /// Loop latency and jitter of the real 1 kHz loop next to cyclictest (alternating in
-    /// slices), the transport alone (iceoryx2 vs Unix socket vs UDP), machine facts;
-    /// optionally under stress-ng load.
+    /// Measure loop latency and jitter next to cyclictest, and the transport alone.
+    ///
+    /// The real 1 kHz loop next to cyclictest (alternating in slices), the transport alone
+    /// (iceoryx2 vs Unix socket vs UDP), machine facts; optionally under stress-ng load.
     Bench(tdyn_bench::BenchArgs),
     /// Internal: the echo side of `tdyn bench`'s transport round trips.
     #[command(name = tdyn_bench::ECHO_SUBCOMMAND, hide = true)]
     BenchEcho(tdyn_bench::EchoArgs),
-    /// Print the latest controller and plant status of a running robot (--watch to follow).
+    /// Print the latest controller and plant status of a running robot.
+    ///
+    /// --watch follows it (a terminal view).
     Status(status::StatusArgs),
-    /// Record every topic of a running robot to MCAP (Foxglove, PlotJuggler) and/or serve it
-    /// live over the Foxglove WebSocket (--live ADDR:PORT), until ctrl-c; then the messages
-    /// and gaps per topic. A separate normal-priority process: the robot's loops are untouched.
+    /// Record a running robot to MCAP and/or serve it live to Foxglove.
+    ///
+    /// Records every topic of a running robot to MCAP (Foxglove, PlotJuggler) and/or serves
+    /// it live over the Foxglove WebSocket protocol (--live ADDR:PORT), until ctrl-c or
+    /// --duration; then prints the messages and gaps per topic. A separate normal-priority
+    /// process: the robot's loops are untouched. A prefix on which nothing is published
+    /// within --wait-for-robot is an error naming the prefixes in use.
     Record(record::RecordArgs),
-    /// Convert a controller record (controller --record, or record.bin of tdyn run) to MCAP.
+    /// Convert a controller record to MCAP.
+    ///
+    /// The record of `controller --record`, or record.bin of `tdyn run`.
     Convert(convert::ConvertArgs),
     /// Internal: the physics figures of a controller record as JSON (runs of other plants).
     #[command(name = "record-figures", hide = true)]
     RecordFigures(figures::FiguresArgs),
-    /// Sweep scenario keys (--set KEY=a,b,c | a..b:n | a..b:n:log, a grid or --sample N) in
-    /// lockstep on all cores: per point the run's figures, a verdict and the analysis's
-    /// prediction; writes sweep.csv, sweep.json and plots. Exit 130 after ctrl-c (the finished
-    /// points are written).
+    /// Sweep scenario keys in lockstep on all cores; tabulate and plot each point.
+    ///
+    /// --set KEY=a,b,c | a..b:n | a..b:n:log, a grid or --sample N. Per point the run's
+    /// figures, a verdict and the analysis's prediction; writes sweep.csv, sweep.json and
+    /// plots. Exit 130 after ctrl-c (the finished points are written).
     Sweep(sweep::SweepArgs),
 }
 
@@ -99,8 +118,15 @@ fn exit_code(e: &anyhow::Error) -> u8 {
 }
 
 fn main() -> ExitCode {
-    tdyn_rt::process::init_logging();
     let cli = Cli::parse();
+    // Log lines go above a progress line; --quiet leaves warnings and errors only.
+    let quiet = match &cli.command {
+        Cmd::Run(a) => a.quiet,
+        Cmd::Record(a) => a.quiet,
+        Cmd::Sweep(a) => a.quiet,
+        _ => false,
+    };
+    console::init_logging(quiet);
     // Only the commands that poll the ctrl-c flag install its handler; the others keep the
     // default SIGINT action and end at once.
     let stop = match &cli.command {
@@ -123,9 +149,9 @@ fn main() -> ExitCode {
             println!("  files: {}", files.join(", "));
             if let Some(m) = &outcome.mcap {
                 println!(
-                    "  recording: {}/run.mcap, {} messages, {} lost{}",
-                    outcome.out_dir.display(),
+                    "  recording: {d}/run.mcap ({d}/run-layout.json: its Foxglove layout), {} messages on {} channels, {} lost{}",
                     m.messages,
+                    m.channels.len(),
                     m.gaps,
                     if m.gaps == 0 {
                         ""

@@ -364,7 +364,7 @@ fn fmt_opt(v: Option<f64>, unit: &str, rel: Option<f64>) -> String {
 
 fn fig_row(name: &str, f: &Figures) -> String {
     if f.count == 0 {
-        return format!("  {name:<22} -");
+        return format!("  {name:<22} {:>9}", "-");
     }
     format!(
         "  {name:<22} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1}   (n = {})",
@@ -441,15 +441,24 @@ pub fn table(s: &Summary) -> String {
         "  {:<22} {:>9} {:>9} {:>9} {:>9} {:>9}  [us]\n",
         "timing", "min", "p50", "p99", "p99.9", "max"
     ));
-    out.push_str(&fig_row("wake-up latency", &c.wake_latency));
-    out.push('\n');
+    // In lockstep nothing waits on a clock: wake-up latency, the age of a sample and the
+    // end-to-end time measure nothing there, so only the compute time is shown.
+    let lockstep = s.plant_clock == "lockstep";
+    if !lockstep {
+        out.push_str(&fig_row("wake-up latency", &c.wake_latency));
+        out.push('\n');
+    }
     out.push_str(&fig_row("compute", &c.compute));
     out.push('\n');
-    out.push_str(&fig_row("sample age at use", &c.sample_age));
-    out.push('\n');
-    if let Some(pl) = &s.plant {
-        out.push_str(&fig_row("end to end", &pl.end_to_end));
+    if !lockstep {
+        out.push_str(&fig_row("sample age at use", &c.sample_age));
         out.push('\n');
+    }
+    if let Some(pl) = &s.plant {
+        if !lockstep {
+            out.push_str(&fig_row("end to end", &pl.end_to_end));
+            out.push('\n');
+        }
         out.push_str(&format!(
             "  plant: {} cycles, {} missed torques (longest run {}), {} safe-torque cycles\n",
             pl.cycles, pl.missed_torques, pl.max_consecutive_missed, pl.safe_cycles

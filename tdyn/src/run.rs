@@ -19,8 +19,8 @@ use tdyn_controller::{RunRecord, Tick, Validated};
 use tdyn_launch::exit::{describe_plant, plant_code};
 use tdyn_launch::staging::{StagingError, check_target};
 use tdyn_launch::{
-    BadInput, Binaries, ChildOutput, ControllerExit, Interrupted, Pair, PairExit, PairSpec,
-    ProcessEnd, Staging,
+    BadInput, Binaries, ChildOutput, ControllerExit, Interrupted, LineSink, Pair, PairExit,
+    PairSpec, ProcessEnd, Staging,
 };
 use tdyn_plant_sim::bridge::PlantSummary;
 use tdyn_plant_sim::config::{Clock, ValidatedPlant};
@@ -28,7 +28,7 @@ use tdyn_protocol::names::NameError;
 use tdyn_protocol::{Bus, BusConfig, ControllerMode, ControllerStatus};
 
 use crate::report::{self, Summary};
-use crate::{plots, scenario};
+use crate::{console, plots, scenario};
 
 /// Arguments of `tdyn run`.
 #[derive(Debug, Args, Clone)]
@@ -78,6 +78,7 @@ pub const OUTPUT_FILES: &[&str] = &[
     "record.bin",
     "plant.bin",
     "run.mcap",
+    "run-layout.json",
 ];
 
 /// What a finished run produced.
@@ -199,17 +200,17 @@ fn plan(args: &RunArgs) -> Result<Plan> {
     })
 }
 
-/// The progress line.
-fn progress(s: &ControllerStatus, period_s: f64, total: u64, t0: Instant) {
-    eprint!(
-        "\r  t = {:5.2} s of {:.1} s  [{}]  misses {}  safe entries {}  wall {:.1} s   ",
+/// The progress line's text.
+fn progress(s: &ControllerStatus, period_s: f64, total: u64, t0: Instant) -> String {
+    format!(
+        "t = {:5.2} s of {:.1} s  [{}]  misses {}  safe entries {}  wall {:.1} s",
         s.cycles as f64 * period_s,
         total as f64 * period_s,
         ControllerMode::from_wire(s.mode).name(),
         s.deadline_misses,
         s.safe_entries,
         t0.elapsed().as_secs_f64()
-    );
+    )
 }
 
 /// The exit code and message of a run that produced no result.
@@ -282,12 +283,24 @@ pub fn run(args: &RunArgs, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
         tick: plan.tick,
         record: Some(record_path.clone()),
         plant_summary: Some(plant_path.clone()),
-        output: ChildOutput::Inherit,
+        // On a terminal the children's lines print above the progress line.
+        output: if console::shows_progress(args.quiet) {
+            ChildOutput::Lines(LineSink(Arc::new(console::line)))
+        } else {
+            ChildOutput::Inherit
+        },
         stop_grace: Duration::from_secs(5),
         no_rt: args.no_rt,
+        log_filter: console::child_log_filter(args.quiet),
     };
     // Subscribed before the plant starts, so the recording has every sample from the first.
     let recorder = if args.mcap {
+        // The Foxglove layout made for this arm, beside the recording.
+        crate::record::write_layout(
+            &dir.join("run-layout.json"),
+            &crate::record::arm_model(&plan.ctrl),
+            &[],
+        )?;
         Some(start_recorder(&plan, &dir.join("run.mcap"))?)
     } else {
         None
@@ -298,20 +311,18 @@ pub fn run(args: &RunArgs, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
     let t0 = Instant::now();
     let mut last_print: Option<Instant> = None;
     let mut told_stop = false;
-    let quiet = args.quiet;
+    let bar = console::Progress::start(args.quiet);
     let exit = pair.supervise(&stop, &mut |s| {
         if stop.load(Ordering::Relaxed) && !told_stop {
-            eprintln!("\nstopping: asking controller and plant to shut down ...");
+            console::line("stopping: asking controller and plant to shut down ...");
             told_stop = true;
         }
-        if !quiet && last_print.is_none_or(|t| t.elapsed() > Duration::from_millis(250)) {
-            progress(s, period_s, total, t0);
+        if bar.shown() && last_print.is_none_or(|t| t.elapsed() > Duration::from_millis(250)) {
+            bar.set(|| progress(s, period_s, total, t0));
             last_print = Some(Instant::now());
         }
     });
-    if !quiet {
-        eprintln!();
-    }
+    bar.finish();
     let mcap = recorder.and_then(|r| match r.stop() {
         Ok(s) => Some(s),
         Err(e) => {
@@ -398,6 +409,7 @@ fn start_recorder(plan: &Plan, path: &Path) -> Result<tdyn_recorder::Recorder> {
     .collect();
     let opts = tdyn_recorder::RecordingOptions {
         out: Some(path.to_path_buf()),
+        arm: Some(crate::record::arm_model(&plan.ctrl)),
         metadata,
         lockstep_drain_fifo: plan.clock == Clock::Lockstep,
         ..Default::default()

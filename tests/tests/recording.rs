@@ -1,6 +1,8 @@
 //! Recording to MCAP: `tdyn run --mcap` on a lockstep paper run read back against run.csv,
-//! `tdyn record` on a real-time robot stopped by ctrl-c and by SIGKILL, `tdyn convert` of the
-//! controller's record. Every file is read back with the `mcap` crate.
+//! a Panda run's arm in 3-D (`/tf` for every link, `/robot`, the tool's poses) and its events
+//! (`/log`, one entry per event), `tdyn record` on a real-time robot stopped by ctrl-c and by
+//! SIGKILL, a mistyped prefix, `tdyn convert` of the controller's record. Every file is read
+//! back with the `mcap` crate.
 
 mod mcap_read;
 
@@ -187,12 +189,12 @@ fn recording_of_a_lockstep_run_has_every_state_and_the_values_of_run_csv() {
         assert_eq!(tq["answers_seq"], k);
     }
 
-    // The Foxglove joint schema carries the same joints, named as in run.csv.
+    // The Foxglove joint schema carries the same joints, named as the arm's model names them.
     let first = of(&msgs, "/joint_states")[100];
     let js = foxglove::messages::JointStates::decode(first.data.as_slice()).unwrap();
     let seq = first.log_time / 1_000_000;
     assert_eq!(js.joints.len(), 2);
-    assert_eq!(js.joints[0].name, "q1");
+    assert_eq!(js.joints[0].name, "joint1");
     assert_eq!(js.joints[1].position.unwrap(), f(&states[&seq]["q_rad"][1]));
 }
 
@@ -207,7 +209,9 @@ fn robot(sb: &Sandbox) -> (Proc, Proc) {
 
 fn start_recorder(sb: &Sandbox, name: &str, out: &Path) -> Proc {
     let mut cmd = sb.command("tdyn");
-    cmd.args(["record", "--quiet", "--out"]).arg(out);
+    // The robot starts after the recorder: on a loaded machine it may take a while.
+    cmd.args(["record", "--quiet", "--wait-for-robot", "120", "--out"])
+        .arg(out);
     let rec = sb.spawn(name, cmd);
     wait_until("tdyn record to subscribe", SAFETY, || {
         rec.log().contains("recording prefix")
@@ -395,4 +399,181 @@ fn tdyn_record_refuses_bad_input_with_exit_2_and_says_what_to_do() {
         assert!(err.contains(want), "{args:?}: {err}");
     }
     assert_eq!(std::fs::read(&existing).unwrap(), b"precious");
+}
+
+#[test]
+fn tdyn_record_of_a_mistyped_prefix_fails_naming_the_robots_running() {
+    let sb = Sandbox::new("rec_nobody");
+    let (_plant, _ctrl) = robot(&sb);
+    // The robot publishes before the recorder looks (its prefix is then in use).
+    let bus = tdyn_tests::test_bus(&sb, "rec-nobody-probe");
+    let sub = bus.subscriber::<tdyn_protocol::ControllerStatus>().unwrap();
+    wait_until("the controller's first status", SAFETY, || {
+        sub.take_latest().ok().flatten().is_some()
+    });
+    let out = sb.dir.join("nobody.mcap");
+    let mut cmd = sb.command("tdyn");
+    cmd.args(["record", "--wait-for-robot", "1", "--duration", "600"])
+        .args(["--prefix", &format!("{}-mistyped", sb.prefix), "--out"])
+        .arg(&out);
+    let o = run_with_timeout(cmd, SAFETY);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("nothing was published on it"), "{err}");
+    assert!(
+        err.contains(&format!("{:?}", sb.prefix)),
+        "the running robot is named: {err}"
+    );
+    assert!(!out.exists(), "no empty file is left behind");
+}
+
+#[test]
+fn recording_of_a_panda_run_has_every_links_transform_and_a_log_entry_per_event() {
+    let sb = Sandbox::new("rec_panda");
+    let out = sb.dir.join("out");
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let mut cmd = sb.command("tdyn");
+    cmd.args(["run", "--plant-clock", "lockstep", "--mcap", "--quiet"])
+        .arg("--scenario")
+        .arg(repo.join("deploy/scenarios/panda_press.toml"))
+        .arg("--out")
+        .arg(&out);
+    let o = run_with_timeout(cmd, Duration::from_secs(300));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let (msgs, complete) = read(&out.join("run.mcap"));
+    assert!(complete);
+    let arm = tdyn_model::UrdfArm::load(
+        &tdyn_model::UrdfArmConfig::new("models/panda/panda.urdf", "panda_link0", "panda_hand_tcp"),
+        &repo,
+    )
+    .unwrap();
+    let mut frames: Vec<String> = tdyn_model::Arm::link_names(&arm).to_vec();
+    frames.push("tool".into());
+
+    // One /tf per joint state, from the first: every link and the tool, under world.
+    let states = of(&msgs, "/joint_state");
+    let tfs = of(&msgs, "/tf");
+    assert_eq!(tfs.len(), states.len(), "a transform per joint state");
+    assert_eq!(
+        tfs[0].log_time, states[0].log_time,
+        "from the first state on"
+    );
+    assert_eq!(tfs[0].schema, "foxglove.FrameTransforms");
+    for m in tfs.iter().step_by(97) {
+        let tf = foxglove::messages::FrameTransforms::decode(m.data.as_slice()).unwrap();
+        let names: Vec<&str> = tf
+            .transforms
+            .iter()
+            .map(|t| t.child_frame_id.as_str())
+            .collect();
+        assert_eq!(names, frames, "at {}", m.log_time);
+        assert!(tf.transforms.iter().all(|t| t.parent_frame_id == "world"));
+    }
+    // The tool's frame in /tf is where the trace says the tool is.
+    let traces = of(&msgs, "/controller_trace");
+    let mid = traces[traces.len() / 2];
+    let tr = mid.json();
+    let tf_then = tfs.iter().find(|m| m.log_time == mid.log_time).unwrap();
+    let tf_then = foxglove::messages::FrameTransforms::decode(tf_then.data.as_slice()).unwrap();
+    let tool = tf_then.transforms.last().unwrap().translation.unwrap();
+    for (k, v) in [("x", tool.x), ("y", tool.y), ("z", tool.z)] {
+        let want = f(&tr["tool_position_m"][k]);
+        assert!((v - want).abs() < 1e-9, "tool {k}: tf {v} vs trace {want}");
+    }
+    // The links drawn as primitives, in the links' frames; the poses.
+    let robot = of(&msgs, "/robot");
+    assert!(!robot.is_empty());
+    let scene = foxglove::messages::SceneUpdate::decode(robot[0].data.as_slice()).unwrap();
+    let drawn: Vec<&str> = scene.entities.iter().map(|e| e.frame_id.as_str()).collect();
+    assert_eq!(drawn, frames[..frames.len() - 1]);
+    assert_eq!(of(&msgs, "/tool_pose").len(), states.len());
+    assert_eq!(of(&msgs, "/tool_pose_setpoint").len(), traces.len());
+
+    // One /log entry per event: each change of the controller's mode in the trace, each
+    // contact made or lost in the plant's flags (IN_CONTACT, bit 4), each rise of the
+    // statuses' safe entries, contact losses and refused torques.
+    let mut want = Vec::new();
+    let mut mode = None;
+    for m in &traces {
+        let now = m.json()["mode_name"].as_str().unwrap().to_string();
+        if mode.as_ref() != Some(&now) {
+            want.push(format!("mode {now}"));
+            mode = Some(now);
+        }
+    }
+    let mut contact = None;
+    for m in &states {
+        let now = m.json()["status"].as_u64().unwrap() & 16 != 0;
+        if contact.is_some_and(|c| c != now) {
+            want.push(if now { "contact made" } else { "contact lost" }.to_string());
+        }
+        contact = Some(now);
+    }
+    let rises = |topic: &str, keys: &[&str]| -> usize {
+        let v: Vec<serde_json::Value> = of(&msgs, topic).iter().map(|m| m.json()).collect();
+        v.windows(2)
+            .map(|w| {
+                keys.iter()
+                    .filter(|k| w[1][**k].as_u64() > w[0][**k].as_u64())
+                    .count()
+            })
+            .sum()
+    };
+    let status_events = rises("/controller_status", &["safe_entries", "contact_losses"])
+        + rises("/plant_status", &["rejected_torques", "foreign_torques"]);
+    let logs: Vec<foxglove::messages::Log> = of(&msgs, "/log")
+        .iter()
+        .map(|m| foxglove::messages::Log::decode(m.data.as_slice()).unwrap())
+        .collect();
+    assert!(
+        want.iter().any(|w| w == "contact made"),
+        "the press makes contact: {want:?}"
+    );
+    assert_eq!(
+        logs.len(),
+        want.len() + status_events,
+        "{want:?} vs {logs:?}"
+    );
+    let mode_logs: Vec<&str> = logs
+        .iter()
+        .filter(|l| l.message.starts_with("controller mode"))
+        .map(|l| l.message.as_str())
+        .collect();
+    assert_eq!(
+        mode_logs.len(),
+        want.iter().filter(|w| w.starts_with("mode")).count()
+    );
+    for (l, w) in mode_logs
+        .iter()
+        .zip(want.iter().filter(|w| w.starts_with("mode")))
+    {
+        assert!(l.ends_with(w.trim_start_matches("mode ")), "{l} vs {w}");
+    }
+    // Every channel counted in the summary the run printed and in the file.
+    let meta = metadata(&out.join("run.mcap"));
+    let total: usize = meta["tdyn.summary"]["messages"].parse().unwrap();
+    assert_eq!(
+        total,
+        msgs.len(),
+        "the summary counts every message in the file"
+    );
+    assert!(
+        stdout.contains(&format!("{} messages", msgs.len())),
+        "{stdout}"
+    );
+
+    // The layout beside it is made for the Panda: seven joints by name, six task axes.
+    let layout: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("run-layout.json")).unwrap())
+            .unwrap();
+    let joints = layout["configById"]["Plot!joints"]["paths"]
+        .as_array()
+        .unwrap();
+    assert_eq!(joints.len(), 7);
+    assert_eq!(joints[0]["label"], "panda_joint1");
 }

@@ -7,7 +7,7 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use tdyn_rt::{Event, EventRing};
-use tracing::{info, warn};
+use tracing::{debug, info, warn};
 
 use super::keeper::KeeperEvents;
 
@@ -109,6 +109,7 @@ fn log_until(ring: &Ring, stop: &AtomicBool, hold: u64) {
     let mut last_hold = u64::MAX;
     let mut quiet_holds = 0u64;
     let mut hold_quiet = false;
+    let mut holds_total = 0u64;
     loop {
         let done = stop.load(Ordering::Relaxed);
         while let Some(e) = ring.pop() {
@@ -117,6 +118,7 @@ fn log_until(ring: &Ring, stop: &AtomicBool, hold: u64) {
                 && last.0 == e.kind
                 && e.cycle.saturating_sub(last.1) < 1000;
             if e.kind == HOLD {
+                holds_total += 1;
                 hold_quiet = last_hold != u64::MAX && e.cycle.saturating_sub(last_hold) < 1000;
                 quiet = hold_quiet;
                 if hold_quiet {
@@ -124,7 +126,7 @@ fn log_until(ring: &Ring, stop: &AtomicBool, hold: u64) {
                 } else {
                     last_hold = e.cycle;
                     if quiet_holds > 0 {
-                        info!(
+                        debug!(
                             "cycle {}: {quiet_holds} more short hold(s) (a torque missed, then fresh again) since the last one logged",
                             e.cycle
                         );
@@ -137,28 +139,36 @@ fn log_until(ring: &Ring, stop: &AtomicBool, hold: u64) {
                 hold_quiet = false;
             }
             if !quiet {
-                log_one(&e, hold);
+                log_one(&e, hold, last.0 == SAFE);
                 last = (e.kind, e.cycle);
             }
         }
         if done {
+            if holds_total > 0 {
+                info!(
+                    "{holds_total} short hold(s) in all: a torque missed, the last one held, then fresh again (plant_status missed_torques counts each cycle)"
+                );
+            }
             return;
         }
         std::thread::sleep(Duration::from_millis(20));
     }
 }
 
-fn log_one(e: &Event, hold: u64) {
+fn log_one(e: &Event, hold: u64, after_safe: bool) {
     let c = e.cycle;
     match e.kind {
         BOUND => info!(
             "cycle {c}: a controller commands the arm (its torques are applied, others refused)"
         ),
-        HOLD => info!("cycle {c}: no fresh torque: holding the last one for up to {hold} cycles"),
+        // Routine (a torque late by a cycle, then fresh again): counted, logged at debug; one
+        // that lasts ends in SAFE, which warns.
+        HOLD => debug!("cycle {c}: no fresh torque: holding the last one for up to {hold} cycles"),
         SAFE => warn!(
             "cycle {c}: no torque for {hold} cycles: safe torque (zero plus damping); another controller may now take over"
         ),
-        RESUMED => info!("cycle {c}: fresh torques again: applying them"),
+        RESUMED if after_safe => info!("cycle {c}: fresh torques again: applying them"),
+        RESUMED => debug!("cycle {c}: fresh torques again: applying them"),
         STOPPED => info!("cycle {c}: the controller stopped and released the arm: safe torque"),
         REJECTED => warn!(
             "cycle {c}: rejected an invalid torque (non-finite, wrong dof or protocol version)"

@@ -350,29 +350,35 @@ pub fn run(args: &SweepArgs, stop: Arc<AtomicBool>) -> Result<SweepOutcome> {
             });
         }
         let mut last = Instant::now();
+        let bar = crate::console::Progress::start(args.quiet);
         while done.load(Ordering::Relaxed) < n
             && !(abort.load(Ordering::Relaxed) || stop.load(Ordering::Relaxed))
         {
             std::thread::sleep(Duration::from_millis(2));
-            if !args.quiet && last.elapsed() > Duration::from_millis(250) {
-                eprint!(
-                    "\r  sweep: {} of {n} points, wall {:.1} s   ",
-                    done.load(Ordering::Relaxed),
-                    t0.elapsed().as_secs_f64()
-                );
+            if bar.shown() && last.elapsed() > Duration::from_millis(250) {
+                bar.set(|| {
+                    format!(
+                        "sweep: {} of {n} points, wall {:.1} s",
+                        done.load(Ordering::Relaxed),
+                        t0.elapsed().as_secs_f64()
+                    )
+                });
                 last = Instant::now();
             }
         }
         if stop.load(Ordering::Relaxed) {
-            eprintln!("\nstopping: finishing the points under way, then writing what finished ...");
+            crate::console::line(
+                "stopping: finishing the points under way, then writing what finished ...",
+            );
         }
+        bar.finish();
     });
     if !args.quiet {
-        eprintln!(
-            "\r  sweep: {} of {n} points, wall {:.1} s   ",
+        crate::console::line(&format!(
+            "  sweep: {} of {n} points, wall {:.1} s",
             done.load(Ordering::Relaxed),
             t0.elapsed().as_secs_f64()
-        );
+        ));
     }
     if let Some((i, m)) = failure.into_inner().expect("no worker panics") {
         let desc = sets
