@@ -187,11 +187,12 @@ fn c_bridge_header_compiles_as_cpp() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
 
-/// README.md shows the three minimal bridges verbatim: the files are what it shows, and each
+/// docs/bridges.md shows the three minimal bridges verbatim: the files are what it shows, and each
 /// builds and runs (without a controller the arm stays on its brakes, every period).
 #[test]
 fn readme_minimal_bridges_are_the_files_and_run() {
-    let readme = std::fs::read_to_string(workspace().join("README.md")).expect("README.md");
+    let readme =
+        std::fs::read_to_string(workspace().join("docs/bridges.md")).expect("docs/bridges.md");
     for file in [
         "bridges/c/minimal.c",
         "bridges/python/minimal.py",
@@ -200,7 +201,7 @@ fn readme_minimal_bridges_are_the_files_and_run() {
         let text = std::fs::read_to_string(workspace().join(file)).expect(file);
         assert!(
             readme.contains(text.trim_end()),
-            "README.md does not show {file} as it is"
+            "docs/bridges.md does not show {file} as it is"
         );
     }
     let sb = Sandbox::new("minimal_bridges");
