@@ -70,7 +70,7 @@ $NODE State=UNKNOWN
 PartitionName=tdyn Nodes=$HOST Default=YES MaxTime=INFINITE State=UP
 EOF
 
-running() { [ -s "$1" ] && kill -0 "$(cat "$1")" 2>/dev/null; }
+running() { [ -s "$1" ] && kill -0 "$(cat "$1" 2>/dev/null)" 2>/dev/null; }
 
 node_state() { sinfo -h -n "$HOST" -o %T 2>/dev/null | head -n1; }
 
