@@ -117,7 +117,8 @@ fn assert_rel(got: &[f64], want: &[f64], rel: f64) {
 
 #[test]
 fn analyze_paper_reports_eq19_roots_force_tracking_and_stable() {
-    let v = tdyn_json(&["analyze", "--json"]);
+    // The timer's cycle of delay, as these figures were taken with (the paper ships locked).
+    let v = tdyn_json(&["analyze", "--json", "--tick", "timer"]);
     let z = &v["axes"]["z"];
     assert_roots_match(&pairs(&z["continuous_roots"]), &paper_roots(), 1e-6);
     assert_roots_match(
@@ -223,7 +224,7 @@ fn analyze_paper_text_names_roots_tracking_and_verdict() {
 
 #[test]
 fn analyze_stiff_environment_is_unstable_sampled_and_exits_3() {
-    let out = tdyn(&["analyze", "--ke", "1e8", "--json"]);
+    let out = tdyn(&["analyze", "--ke", "1e8", "--json", "--tick", "timer"]);
     assert_eq!(out.code, 3, "{}", out.stderr);
     let v: Value = serde_json::from_str(&out.stdout).expect("still one JSON object");
     let z = &v["axes"]["z"];
@@ -233,7 +234,7 @@ fn analyze_stiff_environment_is_unstable_sampled_and_exits_3() {
     assert!(pairs(&z["discrete_poles"]).iter().any(|p| p.norm() > 1.0));
     let bound = z["max_stable_ke_discrete"].as_f64().unwrap();
     assert!(bound > 1e6 && bound < 1e8, "{bound}");
-    let out = tdyn(&["analyze", "--ke", "1e8"]);
+    let out = tdyn(&["analyze", "--ke", "1e8", "--tick", "timer"]);
     assert_eq!(out.code, 3, "{}", out.stderr);
     assert!(out.stdout.contains("verdict: UNSTABLE"), "{}", out.stdout);
     assert!(out.stdout.contains("exit code 3"), "{}", out.stdout);
