@@ -142,6 +142,7 @@ fn half_a_cycle_of_torque_delay_lies_between_none_and_one_cycle() {
 /// the impact): such a run says so by its missed torques, and is run again (at most three
 /// times); the comparison is only made on an undisturbed run.
 #[test]
+#[ignore = "real time: every run on the shared 2-vCPU machine missed 10-42 torques, so no run was undisturbed; run with --ignored on a quiet machine (issue 20, not done)"]
 fn realtime_arrival_is_reproduced_by_lockstep_at_the_measured_latency() {
     let sb = Sandbox::new("timing-arrival");
     let ideal = run(&sb, "lockstep", &lockstep_at(0.0, 50), &[]);
@@ -211,6 +212,7 @@ fn realtime_arrival_is_reproduced_by_lockstep_at_the_measured_latency() {
 /// the delay-free lockstep figures (within 0.1 %), and `next_tick` gives those of one whole
 /// cycle of delay.
 #[test]
+#[ignore = "real time: every run on the shared 2-vCPU machine missed 10-42 torques, so no run was undisturbed; run with --ignored on a quiet machine (issue 20, not done)"]
 fn period_is_the_delay_free_idealisation_and_next_tick_one_cycle() {
     let sb = Sandbox::new("timing-period");
     let ideal = run(&sb, "lockstep", &lockstep_at(0.0, 50), &[]);
