@@ -372,7 +372,10 @@ fn controller_killed_plant_holds_then_brakes_and_new_controller_takes_over_smoot
         }
         saw_safe_at.is_some_and(|c| s.cycles >= c + 1000)
     });
-    assert!(saw_hold, "plant_status never reported HOLDING_TORQUE");
+    // plant_status is polled, and the hold lasts `hold_cycles` periods: a loaded machine can
+    // keep this thread away for all of them, so the hold is judged on the collected states
+    // below (every state, from the largest buffer), not on the polled status.
+    eprintln!("plant_status polled during the hold: HOLDING_TORQUE seen {saw_hold}");
     // The new controller.
     let mut ctrl2 = sb.spawn(
         "controller2",
