@@ -787,7 +787,9 @@ mod tests {
             rows,
             ..RunRecord::default()
         };
-        assert_eq!(safe_spans(&rec), vec![[0.003, 0.006], [0.009, 0.009]]);
+        // A span runs from its first safe row to the next run row (or the last row).
+        let t = |k: usize| rec.rows[k].t_s;
+        assert_eq!(safe_spans(&rec), vec![[t(3), t(6)], [t(9), t(9)]]);
         let r = row(0.0, ControllerMode::Run, 0);
         assert_eq!(mode_cell(&r), "run");
         let r = row(
