@@ -691,8 +691,9 @@ pub fn table(s: &Summary) -> String {
         c.safe_entries,
         c.saturated + c.rate_limited + c.non_finite_torques
     ));
-    if let Some(pl) = &s.plant {
-        // Which tick ran and the latency it gave, in one line (the rows below have the rest).
+    if let Some(pl) = s.plant.as_ref().filter(|_| s.plant_clock != "lockstep") {
+        // Which tick ran and the latency it gave, in one line (the rows below have the rest;
+        // in lockstep nothing waits on a clock, so there is no latency to speak of).
         let lock = c.lock.as_ref().map_or(String::new(), |l| {
             format!(
                 " (phase-locked in {:.1} % of {} releases, wake-up lead {:.0} us)",

@@ -62,7 +62,8 @@ fn wrong_type_and_unknown_key_are_named() {
     );
     assert_eq!(code, 2, "{err}");
     assert!(
-        err.contains("wrongtype.toml:") && err.contains("invalid type"),
+        err.contains("wrongtype.toml:18")
+            && err.contains("substeps = \"ten\": give a whole number"),
         "{err}"
     );
     let text = paper_scenario().replacen("[plant.arm]", "[plant.arm]\nlenght_m = 2.0", 1);

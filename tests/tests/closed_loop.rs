@@ -144,6 +144,13 @@ fn realtime_short_scenario_tracks_force_and_runs_every_cycle() {
     ] {
         text = edit(&text, old, new);
     }
+    // paper.toml's [task.spec] is written for the 6 s task (its lift-off ramp takes 0.5 s,
+    // here 0.3 s); the shortened task is judged by this test's own bounds below.
+    let spec = text.find("[task.spec]").expect("paper.toml states a spec");
+    let end = text[spec + 1..]
+        .find("\n[")
+        .map_or(text.len(), |e| spec + 2 + e);
+    text.replace_range(spec..end, "");
     let path = sb.write("short.toml", &text);
     let out = tdyn_run(
         &sb,

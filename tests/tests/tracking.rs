@@ -74,6 +74,9 @@ fn position_tracking_design_holds_zero_position_error_under_constant_force() {
         text.contains("h_den = [1.0, 160.0, 0.0]"),
         "scenario edit applied"
     );
+    // The contrast drifts away by design: the scenario's spec (which the position-tracking
+    // H meets) would rightly judge it out of spec (exit 6).
+    let text = tdyn_tests::edit(&text, "max_final_position_error_m = 0.005\n", "");
     let force_h = sb.write("force_h.toml", &text);
     let out = run(&sb, &force_h, "force_h");
     let csv = Csv::read(&out.join("run.csv"));
