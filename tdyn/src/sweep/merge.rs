@@ -288,18 +288,7 @@ pub fn run(args: &MergeArgs) -> Result<SweepOutcome> {
         sim_s / worker_s.max(f64::MIN_POSITIVE),
         worker_s / n.max(1) as f64
     );
-    let mut files = vec!["sweep.csv".to_string(), "sweep.json".to_string()];
-    files.extend(pictures);
-    let d = out_dir.display();
-    let _ = writeln!(
-        text,
-        "  files: {}",
-        files
-            .iter()
-            .map(|f| format!("{d}/{f}"))
-            .collect::<Vec<_>>()
-            .join(", ")
-    );
+    super::files_line(&mut text, &out_dir, pictures);
     Ok(SweepOutcome { text, code: 0 })
 }
 

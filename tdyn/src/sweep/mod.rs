@@ -497,18 +497,7 @@ pub fn run(args: &SweepArgs, stop: Arc<AtomicBool>) -> Result<SweepOutcome> {
         sim_s / wall_s / jobs.min(n.max(1)) as f64,
         finished.len() as f64 / wall_s
     );
-    let mut files = vec!["sweep.csv".to_string(), "sweep.json".to_string()];
-    files.extend(pictures);
-    let d = out_dir.display();
-    let _ = writeln!(
-        text,
-        "  files: {}",
-        files
-            .iter()
-            .map(|f| format!("{d}/{f}"))
-            .collect::<Vec<_>>()
-            .join(", ")
-    );
+    files_line(&mut text, &out_dir, pictures);
     Ok(SweepOutcome {
         text,
         code: if interrupted { EXIT_INTERRUPTED } else { 0 },
@@ -703,4 +692,16 @@ impl<'a> Table<'a> {
         }
         out
     }
+}
+
+/// The closing `files:` line of a sweep's text: sweep.csv, sweep.json and the pictures, under
+/// `out_dir` (one run and a merge of shards print the same).
+fn files_line(text: &mut String, out_dir: &Path, pictures: Vec<String>) {
+    let d = out_dir.display();
+    let files = ["sweep.csv".to_string(), "sweep.json".to_string()]
+        .into_iter()
+        .chain(pictures)
+        .map(|f| format!("{d}/{f}"))
+        .collect::<Vec<_>>();
+    let _ = writeln!(text, "  files: {}", files.join(", "));
 }
